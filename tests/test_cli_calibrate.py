@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli_support import raw_from_sim, run_cli
 
 from compass_studio.calibration import calfile
 from compass_studio.calibration.records import RecordStore
 from compass_studio.recording import read_heading_csv, write_raw_recording
 from firmware_sim.physics import simulate
+from tests.support.cli import raw_from_sim, run_cli
 
 JSON_KEYS = {
     "verdict",

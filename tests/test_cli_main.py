@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from test_cli_support import run_cli
+
+from tests.support.cli import run_cli
 
 
 def test_help_lists_every_command() -> None:

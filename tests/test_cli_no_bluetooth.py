@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_cli_support import console_script
 
 from compass_studio.cli import NO_BLUETOOTH_STACK
+from tests.support.cli import console_script
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="BlueZ over the system D-Bus is Linux only"

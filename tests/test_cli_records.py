@@ -9,9 +9,9 @@ import json
 from pathlib import Path
 
 import pytest
-from test_cli_support import run_cli
 
 from compass_studio.calibration.records import COLUMNS, CalibrationRecord, RecordStore
+from tests.support.cli import run_cli
 
 T0 = dt.datetime(2026, 12, 1, 8, 0, tzinfo=dt.UTC)
 IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))

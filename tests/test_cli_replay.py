@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli_support import raw_from_sim, run_cli
 
 from compass_studio.recording import RAW_COLUMNS, read_heading_csv, write_raw_recording
 from compass_studio.replay import replay
 from firmware_sim.physics import simulate
+from tests.support.cli import raw_from_sim, run_cli
 
 
 def test_replay_ten_minutes_at_100hz_under_10s(tmp_path: Path) -> None:

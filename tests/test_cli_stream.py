@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli_support import run_cli
 
 from compass_studio.recording import read_heading_csv, read_raw_recording
+from tests.support.cli import run_cli
 
 SUMMARY_KEYS = ["received", "lost", "rate_hz", "latency_ms_p50", "latency_ms_p99", "reconnects"]
 

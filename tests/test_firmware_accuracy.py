@@ -11,7 +11,9 @@ import time
 
 import numpy as np
 import pytest
-from test_firmware_synth import (
+
+from firmware_sim.native import CalibrationState, FirmwareCompass, SampleStatus
+from tests.support.synth import (
     angle_error_deg,
     gyro_counts,
     random_rotations,
@@ -19,8 +21,6 @@ from test_firmware_synth import (
     sense,
     tumble,
 )
-
-from firmware_sim.native import CalibrationState, FirmwareCompass, SampleStatus
 
 RATE_HZ = 50
 HARD_IRON_UT = 60.0 * np.array([0.6, -0.48, 0.64])  # |V| = 60 uT

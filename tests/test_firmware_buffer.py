@@ -9,9 +9,9 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_firmware_synth import random_rotations, sense
 
 from firmware_sim.native import FirmwareCompass, cell_index
+from tests.support.synth import random_rotations, sense
 
 CAP = 250
 CELLS = 7

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_firmware_synth import rotation, sense
 
 from firmware_sim.native import (
     SAVED_REGISTERS,
@@ -16,6 +15,7 @@ from firmware_sim.native import (
     fxas21002_odr_code,
     fxos8700_odr_code,
 )
+from tests.support.synth import rotation, sense
 
 FXOS, FXAS = 0x1E, 0x20
 CTRL_REG1, XYZ_DATA_CFG, CTRL_REG2 = 0x2A, 0x0E, 0x2B

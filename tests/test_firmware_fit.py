@@ -9,7 +9,6 @@ import itertools
 
 import numpy as np
 import pytest
-from test_firmware_synth import angle_error_deg, random_rotations, rotation, sense, tumble
 
 from firmware_sim.native import (
     ALL_DIRECTIONS_MASK,
@@ -21,6 +20,7 @@ from firmware_sim.native import (
     fit_hard_iron,
 )
 from protocol.scales import MAG_UT_PER_COUNT
+from tests.support.synth import angle_error_deg, random_rotations, rotation, sense, tumble
 
 
 def _sphere_counts(

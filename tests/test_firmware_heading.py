@@ -13,7 +13,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_firmware_synth import (
+
+from firmware_sim.native import FirmwareCompass, SampleStatus
+from protocol.gatt import HEADING_INVALID
+from protocol.scales import MAG_UT_PER_COUNT
+from tests.support.synth import (
     angle_error_deg,
     random_rotations,
     reference_heading_deg,
@@ -21,10 +25,6 @@ from test_firmware_synth import (
     rotation,
     sense,
 )
-
-from firmware_sim.native import FirmwareCompass, SampleStatus
-from protocol.gatt import HEADING_INVALID
-from protocol.scales import MAG_UT_PER_COUNT
 
 
 def _identity_compass(**kw: object) -> FirmwareCompass:

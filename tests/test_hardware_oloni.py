@@ -11,9 +11,9 @@ import json
 from pathlib import Path
 
 import pytest
-from test_cli_support import run_cli
 
 from compass_studio.recording import read_heading_csv
+from tests.support.cli import run_cli
 
 pytestmark = pytest.mark.hardware
 

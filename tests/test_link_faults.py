@@ -9,7 +9,6 @@ import pytest
 from bleak import BleakClient, BleakScanner
 from bleak.backends.characteristic import BleakGATTCharacteristic
 from bleak.exc import BleakGATTProtocolError
-from test_link_fakes import add_fake_unit
 
 from firmware_sim.bleak_backend import bumble_backend_kwargs
 from firmware_sim.virtual_radio import VirtualRadio
@@ -22,6 +21,7 @@ from protocol.gatt import (
     COMPASS_RAW,
 )
 from protocol.messages import Ctrl, HeadingPacket, Interval
+from tests.support.fakes import add_fake_unit
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ from bleak import BleakClient, BleakScanner
 from bleak.backends.characteristic import BleakGATTCharacteristic
 from bleak.backends.device import BLEDevice
 from bleak.exc import BleakError, BleakGATTProtocolError
-from test_link_fakes import FakeUnit
 
 from firmware_sim.bleak_backend import BumbleClient, BumbleScanner, bumble_backend_kwargs
 from firmware_sim.virtual_radio import VirtualRadio
@@ -27,6 +26,7 @@ from protocol.gatt import (
     SERVICE_UUID,
 )
 from protocol.messages import Ctrl, HeadingPacket, Interval
+from tests.support.fakes import FakeUnit
 
 
 @pytest.fixture

@@ -7,13 +7,13 @@ client) alone; `open_link` closes just its own host when the block ends.
 from __future__ import annotations
 
 from bleak.backends.device import BLEDevice
-from test_link_fakes import FakeUnit
 
 from compass_studio.link import LinkSpec, open_link
 from firmware_sim.bleak_backend import _hosts, close_shared_hosts
 from firmware_sim.virtual_radio import serve_tcp
 from protocol.gatt import COMPASS_INTERVAL
 from protocol.messages import Interval
+from tests.support.fakes import FakeUnit
 
 
 async def test_closing_one_tcp_link_leaves_the_other_working() -> None:

@@ -14,13 +14,13 @@ import pytest
 from bleak import BleakClient, BleakScanner
 from bleak.backends.characteristic import BleakGATTCharacteristic
 from bleak.exc import BleakError
-from test_link_fakes import FakeUnit
 
 from firmware_sim.bleak_backend import bumble_backend_kwargs, close_shared_hosts
 from firmware_sim.gatt_server import NotificationRecord
 from firmware_sim.virtual_radio import TcpHciServer, parse_tcp_moniker, serve_tcp
 from protocol.gatt import COMPASS_CTRL, COMPASS_DATA, COMPASS_INTERVAL, SERVICE_UUID
 from protocol.messages import Ctrl, HeadingPacket, Interval
+from tests.support.fakes import FakeUnit
 
 
 @pytest.fixture

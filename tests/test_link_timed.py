@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 import pytest
 from bleak import BleakClient
 from bleak.backends.characteristic import BleakGATTCharacteristic
-from test_link_fakes import add_fake_unit
 
 from firmware_sim.bleak_backend import bumble_backend_kwargs
 from firmware_sim.gatt_server import NotificationRecord
 from firmware_sim.virtual_radio import VirtualRadio
 from protocol.gatt import COMPASS_CTRL, COMPASS_DATA, COMPASS_INTERVAL, COMPASS_RAW
 from protocol.messages import Ctrl, HeadingPacket, Interval
+from tests.support.fakes import add_fake_unit
 
 
 @dataclass

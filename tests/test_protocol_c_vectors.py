@@ -11,9 +11,9 @@ from types import ModuleType
 from typing import Any
 
 import pytest
-from test_protocol_vectors import cases
 
 from protocol import HeadingPacket, ProtocolError
+from tests.test_protocol_vectors import cases
 
 
 @pytest.fixture(scope="module")
