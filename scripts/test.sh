@@ -13,5 +13,10 @@ ruff format --check .
 echo "== mypy"
 mypy
 echo "== firmware C checks"; bash firmware_sim/c/check.sh
-echo "== PostgreSQL for the records test"; source scripts/postgres.sh
+echo "== PostgreSQL for the records test"
+# stopped and removed however the run ends (a failure, Ctrl-C, a kill)
+trap 'declare -F pg_stop >/dev/null && pg_stop' EXIT
+trap 'exit 130' INT
+trap 'exit 143' TERM
+source scripts/postgres.sh
 echo "== pytest"; python -m pytest "$@"
