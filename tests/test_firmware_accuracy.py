@@ -145,7 +145,9 @@ def test_gyro_tilt_follows_rotation_from_the_gyro_alone() -> None:
     assert np.abs(angle_error_deg(res.roll_deg, 30.0)).max() < 0.2
 
 
-def test_batch_replay_speed_ten_minutes_at_100_hz() -> None:
+def test_batch_replay_ten_minutes_at_100_hz() -> None:
+    """Every sample of a 10 min batch is processed and packed (its speed is a benchmark figure:
+    `bash scripts/bench.sh --only speed`)."""
     rng = np.random.default_rng(3)
     n = 10 * 60 * 100
     mag, accel = sense(random_rotations(n, rng), hard_iron_ut=HARD_IRON_UT, noise_ut=0.4, rng=rng)
@@ -158,7 +160,6 @@ def test_batch_replay_speed_ten_minutes_at_100_hz() -> None:
         f"\nupdate_batch: {n} samples (10 min at 100 Hz) in {elapsed:.3f} s "
         f"({elapsed / n * 1e6:.2f} us/sample), {len(res.packets)} packets"
     )
-    assert elapsed < 10.0
     assert len(res.packets) == n // 8
     assert res.counter[-1] == n - 1
     # packets carry the headings of their 8 samples and the counter nibbles

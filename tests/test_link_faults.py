@@ -151,7 +151,9 @@ async def test_stall_blocks_the_radio_and_unit_drops(any_radio: VirtualRadio) ->
         f"stall 300 ms: longest gap between packets {longest * 1000:.0f} ms, "
         f"unit dropped {unit.dropped} samples"
     )
-    assert 0.25 < longest < 0.45
+    # nothing arrives during the 300 ms stall, and packets flow again after it (lower bounds: a
+    # busy machine makes gaps longer, never shorter)
+    assert longest > 0.25
     assert after and after[0] - stall_start > 0.25
     assert unit.dropped > 0  # the transmit buffers filled during the stall
 

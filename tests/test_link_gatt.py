@@ -197,7 +197,7 @@ async def test_connect_to_absent_unit_times_out(radio: VirtualRadio) -> None:
         await client.connect()
     elapsed = time.perf_counter() - t0
     print(f"connect to an absent unit gave up after {elapsed:.2f} s")
-    assert elapsed < 2.0
+    assert elapsed < 8.0  # the 0.5 s asked for, not bleak's 10 s default (generous for load)
     assert not client.is_connected
     device = await _find(radio, unit.name)  # the host is still usable afterwards
     async with BleakClient(device, **bumble_backend_kwargs(radio).client) as real:

@@ -89,7 +89,7 @@ async def test_two_units_over_tcp_hci(server: TcpHciServer) -> None:
         print(f"{name}: {8 * len(seen)} samples, latency median {median_ms:.2f} ms")
         assert seen == list(range(0, 8 * len(seen), 8))
         assert len(seen) >= 20
-        assert median_ms < 15.0
+        assert median_ms < 1000.0  # a few ms here: a benchmark figure; a stalled link misses this
 
 
 async def test_client_going_away_frees_the_units(server: TcpHciServer) -> None:

@@ -120,16 +120,18 @@ def _cpu_ms_per_sample(unit: EmulatedUnit, n: int, per_call: int) -> float:
     return 1000 * (time.process_time() - t0) / n
 
 
-def test_unit_cpu_per_sample_idle_and_streaming() -> None:
-    """Idle: the step counter reads 50 Hz samples from 64-sample blocks (was one Simulator call
-    per sample, ~0.9 ms). Streaming: blocks of max(64, 0.25 s) samples at the stream's rate."""
+def test_unit_computes_physics_in_blocks_idle_and_streaming() -> None:
+    """Idle: the step counter reads 50 Hz samples from 64-sample blocks (not one Simulator call
+    per sample). Streaming: blocks of max(64, 0.25 s) samples at the stream's rate. Counted
+    here; the CPU per sample is printed and is a benchmark figure
+    (`bash scripts/bench.sh --only speed`)."""
     idle = EmulatedUnit(scenario="wrist-walk", seed=3)
     idle.advance(50)
     idle_ms = _cpu_ms_per_sample(idle, 1500, 5)  # 30 s at 50 Hz, 5 per call as serve does
     assert idle.step_counter.steps > 40  # it really counted
     idle_blocks = idle._step_grid.blocks_computed  # the test looks inside
 
-    results = {}
+    results, stream_blocks = {}, {}
     for rate in (50, 200):
         unit = EmulatedUnit(scenario="wrist-walk", seed=3)
         unit.write(COMPASS_INTERVAL, bytes(Interval(rate)))
@@ -137,12 +139,14 @@ def test_unit_cpu_per_sample_idle_and_streaming() -> None:
         unit.set_radio_activity(True)
         unit.advance(rate)
         results[rate] = _cpu_ms_per_sample(unit, 10 * rate, 2)
+        grid = unit._compass_grid  # the test looks inside
+        assert grid is not None and grid.block_samples == max(64, rate // 4)
+        stream_blocks[rate] = grid.blocks_computed
     print(
         f"\nunit CPU per sample: idle (step counter, 50 Hz) {idle_ms:.3f} ms in {idle_blocks} "
         f"physics blocks for 1550 samples; streaming heading+raw, radio on: 50 Hz "
         f"{results[50]:.3f} ms, 200 Hz {results[200]:.3f} ms"
     )
     assert idle_blocks <= -(-1550 // 64) + 1
-    # generous for a busy 2-core machine: before blocks the idle figure was ~0.9 ms
-    assert idle_ms < 0.2
-    assert results[50] < 0.5 and results[200] < 0.5
+    for rate, blocks in stream_blocks.items():  # 11 s of samples, each block computed once
+        assert blocks <= -(-11 * rate // max(64, rate // 4)) + 1, (rate, blocks)

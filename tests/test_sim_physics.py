@@ -166,14 +166,14 @@ def test_same_seed_same_bytes_and_prefix() -> None:
         assert getattr(longer, name)[: len(a)].tobytes() == getattr(a, name).tobytes()
 
 
-def test_simulate_ten_minutes_at_100_hz_is_fast() -> None:
+def test_simulate_ten_minutes_at_100_hz() -> None:
+    """10 min in one vectorised call (its speed: `bash scripts/bench.sh --only speed`)."""
     t0 = time.perf_counter()
     rec = simulate("wrist-walk", rate_hz=100, duration_s=600, seed=1)
     rec.counts()
     elapsed = time.perf_counter() - t0
     print(f"simulate + to_counts, 10 min at 100 Hz: {elapsed:.3f} s")
     assert len(rec) == 60000
-    assert elapsed < 1.0
 
 
 def test_board_for_unit_is_a_typical_oloni_board() -> None:

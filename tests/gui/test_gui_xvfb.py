@@ -81,7 +81,8 @@ def test_gl_view_renders_under_xvfb(display: str, tmp_path: Path, qapp: object) 
     # the emulated unit runs in its own process: the GUI's paints cannot make it drop packets
     assert "second process" in result["link"] and result["lost"] == 0
     pixels = _pixels(out)
-    assert pixels.shape[:2] == (900, 1400)
+    # the window as asked (1400x900) or larger where its minimum size is larger, on the screen
+    assert 900 <= pixels.shape[0] <= 1080 and 1400 <= pixels.shape[1] <= 1920, pixels.shape
     x, y, w, h = result["gl_geometry"]
     region = pixels[y : y + h, x : x + w].astype(int)
     # blue raw points (theme.RAW_COLOUR #1f77b4) were drawn in the GL view; background white
