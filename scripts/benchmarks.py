@@ -290,6 +290,138 @@ def bench_c_sizes() -> list[Row]:
     ]
 
 
+def _cpu_ms_per_sample(unit: Any, n: int, per_call: int) -> float:
+    start = time.process_time()
+    for _ in range(n // per_call):
+        unit.advance(per_call, mtu=247)
+    return 1000.0 * (time.process_time() - start) / n
+
+
+def bench_speed() -> list[Row]:
+    """In-process speed of the pieces the tests only count: the firmware module's batch, the
+    physics and the emulated unit (figures the tests print but do not assert)."""
+    from firmware_sim.native import FirmwareCompass
+    from firmware_sim.unit import EmulatedUnit
+    from protocol import COMPASS_CTRL, COMPASS_INTERVAL, Ctrl, Interval
+
+    start = time.perf_counter()
+    rec = simulate("wrist-walk", rate_hz=100, duration_s=600, seed=1)
+    counts = rec.counts()
+    simulate_s = time.perf_counter() - start
+    compass = FirmwareCompass(rate_hz=100, tilt="gyro")
+    start = time.perf_counter()
+    out = compass.update_batch(counts.mag, counts.accel, counts.gyro)
+    batch_s = time.perf_counter() - start
+    idle = EmulatedUnit(scenario="wrist-walk", seed=3)
+    idle.advance(50)
+    idle_ms = _cpu_ms_per_sample(idle, 1500, 5)
+    streaming = {}
+    for rate in (50, 200):
+        unit = EmulatedUnit(scenario="wrist-walk", seed=3)
+        unit.write(COMPASS_INTERVAL, bytes(Interval(rate)))
+        unit.write(COMPASS_CTRL, bytes(Ctrl(streaming=True, filter_on=True, raw_on=True)))
+        unit.set_radio_activity(True)
+        unit.advance(rate)
+        streaming[rate] = _cpu_ms_per_sample(unit, 10 * rate, 2)
+    n = len(rec.t_s)
+    return [
+        Row(
+            "physics: simulate + counts, 10 min wrist-walk at 100 Hz",
+            f"{simulate_s:.2f} s ({n} samples)",
+            "< 1 s",
+            "bash scripts/bench.sh --only speed",
+        ),
+        Row(
+            "firmware module: update_batch, 10 min at 100 Hz, gyro tilt",
+            f"{batch_s:.2f} s ({1e6 * batch_s / n:.2f} us/sample, {len(out.packets)} packets)",
+            "< 10 s",
+            "bash scripts/bench.sh --only speed",
+        ),
+        Row(
+            "emulated unit CPU per sample: idle (step counter) / streaming 50 Hz / 200 Hz",
+            f"{idle_ms:.3f} / {streaming[50]:.3f} / {streaming[200]:.3f} ms",
+            "< 0.2 / < 0.5 / < 0.5 ms",
+            "bash scripts/bench.sh --only speed",
+        ),
+    ]
+
+
+async def _link_figures(interval_ms: float | None, seconds: float) -> tuple[float, float, int]:
+    """Read round trip (ms, median of 20) and notification latency median (ms) on the virtual
+    radio, an emulated unit at 200 Hz; and the samples received."""
+    import asyncio
+    import statistics
+
+    from bleak import BleakClient, BleakScanner
+
+    from firmware_sim.bleak_backend import bumble_backend_kwargs
+    from firmware_sim.unit import EmulatedUnit
+    from firmware_sim.virtual_radio import VirtualRadio
+    from protocol.gatt import COMPASS_CTRL, COMPASS_DATA, COMPASS_INTERVAL
+    from protocol.messages import Ctrl, HeadingPacket, Interval
+
+    radio = VirtualRadio(interval_ms=interval_ms)
+    try:
+        unit = EmulatedUnit(serial=0x0A11, scenario="wrist-walk", seed=3)
+        peripheral = await radio.add_unit(unit)
+        produced: dict[int, float] = {}
+        latencies_s: list[float] = []
+
+        def on_record(record: Any) -> None:
+            if record.characteristic == COMPASS_DATA:
+                produced[record.sample_counter] = record.produced_s
+
+        def on_data(_char: Any, data: bytearray) -> None:
+            first = HeadingPacket.from_bytes(bytes(data)).first_counter
+            due = produced.pop(first, None)
+            if due is not None:
+                latencies_s.append(asyncio.get_running_loop().time() - due)
+
+        peripheral.on_notification = on_record
+        kwargs = bumble_backend_kwargs(radio)
+        device = await BleakScanner.find_device_by_name(unit.name, timeout=10.0, **kwargs.scanner)
+        if device is None:
+            raise SystemExit("the emulated unit was not found on the virtual radio")
+        async with BleakClient(device, **kwargs.client) as client:
+            reads_ms = []
+            for _ in range(20):
+                start = time.perf_counter()
+                await client.read_gatt_char(COMPASS_CTRL.uuid)
+                reads_ms.append(1000.0 * (time.perf_counter() - start))
+            await client.start_notify(COMPASS_DATA.uuid, on_data)
+            await client.write_gatt_char(COMPASS_INTERVAL.uuid, bytes(Interval(200)), True)
+            await client.write_gatt_char(COMPASS_CTRL.uuid, bytes(Ctrl(streaming=True)), True)
+            await asyncio.sleep(seconds)
+            await client.write_gatt_char(COMPASS_CTRL.uuid, bytes(Ctrl()), True)
+        median_ms = 1000.0 * statistics.median(latencies_s) if latencies_s else float("nan")
+        return statistics.median(reads_ms), median_ms, 8 * len(latencies_s)
+    finally:
+        await radio.close()
+
+
+def bench_link(duration_s: float) -> list[Row]:
+    """The virtual radio's timed link against the instant one (in-process, bleak over Bumble)."""
+    import asyncio
+
+    rows = []
+    seconds = min(duration_s, 5.0)
+    for label, interval_ms, target in (
+        ("timed link 7.5 ms", 7.5, ">= 7.5 / 0.5-12 ms (waits for a connection event)"),
+        ("instant link", None, "< 5 / < 5 ms"),
+    ):
+        read_ms, latency_ms, samples = asyncio.run(_link_figures(interval_ms, seconds))
+        rows.append(
+            Row(
+                f"{label}, emulated unit at 200 Hz for {seconds:g} s: read round trip / "
+                "notification latency median",
+                f"{read_ms:.2f} / {latency_ms:.2f} ms ({samples} samples)",
+                target,
+                "bash scripts/bench.sh --only link",
+            )
+        )
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "replay": lambda tmp, _a: bench_replay(tmp),
     "stream": lambda tmp, a: bench_stream_in_process(tmp, a.stream_s),
@@ -297,6 +429,8 @@ BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "calibration": lambda tmp, a: bench_calibration(tmp, range(a.seeds)),
     "live": lambda _tmp, a: bench_live_calibration(range(a.seeds)),
     "firmware": lambda _tmp, _a: bench_c_sizes(),
+    "speed": lambda _tmp, _a: bench_speed(),
+    "link": lambda _tmp, a: bench_link(a.stream_s),
 }
 
 

@@ -26,7 +26,7 @@ def _run_without_dbus(*args: str) -> subprocess.CompletedProcess[str]:
     env = {
         **os.environ,
         "DBUS_SYSTEM_BUS_ADDRESS": "unix:path=/nonexistent",
-        "PYTHONWARNINGS": "ignore::DeprecationWarning",
+        "PYTHONWARNINGS": "error::DeprecationWarning",
     }
     return subprocess.run(
         [console_script(), *args], capture_output=True, text=True, timeout=60, env=env

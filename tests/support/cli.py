@@ -26,7 +26,8 @@ def run_cli(
     *args: str | os.PathLike[str], timeout_s: float = 120.0
 ) -> tuple[subprocess.CompletedProcess[str], float]:
     """Run `compass-studio ARGS`; the finished process and its wall time in seconds."""
-    env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+    # deprecations are errors in the child too, as in this process (pyproject's filterwarnings)
+    env = {**os.environ, "PYTHONWARNINGS": "error::DeprecationWarning"}
     start = time.perf_counter()
     proc = subprocess.run(
         [console_script(), *map(str, args)],
