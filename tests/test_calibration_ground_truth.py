@@ -1,4 +1,4 @@
-"""Issue 5 "Done when", on the emulator's ground truth (firmware_sim.physics.simulate).
+"""Calibration accuracy on the emulator's ground truth (firmware_sim.physics.simulate).
 
 Each test prints the figures it measures (run with -s to see them) and asserts them.
 """

@@ -1,6 +1,6 @@
 """Write-back (write -> read back -> compare -> commit -> status) against fake GATT clients,
 the emulated unit directly, and the emulated unit over bleak on the virtual radio; then the
-heading error after write-back over the turntable (issue 5, "Done when")."""
+heading error after write-back over the turntable."""
 
 from __future__ import annotations
 

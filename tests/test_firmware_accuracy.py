@@ -1,4 +1,4 @@
-"""Issue 2's "Done when" accuracy figure, the gyro-aided tilt, and the batch replay speed.
+"""The firmware's heading accuracy figure, the gyro-aided tilt, and the batch replay.
 
 Accuracy: a static unit in a 50 uT, 70 degree inclination field with a 60 uT hard iron; the
 firmware calibrates itself from a tumbling motion, then holds 36 headings x 7 tilts (up to 45
@@ -33,7 +33,7 @@ def _circular_mean_deg(values: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("noise_ut", [0.0, 0.4])
-def test_done_when_heading_accuracy_after_self_calibration(noise_ut: float) -> None:
+def test_heading_accuracy_after_self_calibration(noise_ut: float) -> None:
     rng = np.random.default_rng(2026)
     c = FirmwareCompass(rate_hz=RATE_HZ)
     mag, accel = sense(
@@ -61,7 +61,7 @@ def test_done_when_heading_accuracy_after_self_calibration(noise_ut: float) -> N
     sample_rms = float(np.sqrt(np.mean(np.square(sample_errors))))
     d = c.diagnostics()
     print(
-        f"\nDONE-WHEN (noise {noise_ut} uT): {len(pose_errors)} static poses (36 headings x "
+        f"\naccuracy (noise {noise_ut} uT): {len(pose_errors)} static poses (36 headings x "
         f"{len(TILTS)} tilts <= 45 deg), 50 uT / 70 deg field, 60 uT hard iron: heading error "
         f"RMS {pose_rms:.3f} deg (1 s mean per pose), max {np.max(np.abs(pose_errors)):.3f} deg; "
         f"per sample RMS {sample_rms:.3f} deg; fitted V {np.round(d.hard_iron_ut, 2)} uT "

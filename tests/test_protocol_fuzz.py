@@ -1,7 +1,7 @@
 """Fuzzing: every decoder fed random bytes of every length 0..64 raises only ProtocolError.
 
-The default run uses a few thousand strings; `--slow` runs the 100,000 strings of issue 3's
-"Done when" (each string goes to every decoder) and prints the count and the time.
+The default run uses a few thousand strings; `--slow` runs 100,000 strings
+(each string goes to every decoder) and prints the count and the time.
 """
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ def reference_heading_deg(mag: npt.ArrayLike, accel: npt.ArrayLike) -> FloatArra
 
 
 def reference_tilt_deg(accel: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Roll and pitch of the seed's eqs. 4 and 6 (our frame), from specific force."""
+    """Roll and pitch of the thesis's eqs. 4 and 6 (our frame), from specific force."""
     roll = np.arctan2(accel[:, 1], accel[:, 2])
     pitch = np.arctan2(-accel[:, 0], accel[:, 1] * np.sin(roll) + accel[:, 2] * np.cos(roll))
     return np.degrees(roll), np.degrees(pitch)
