@@ -21,7 +21,7 @@ import contextlib
 import enum
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +85,25 @@ STATUS_FIELDS = (
     "samples_produced",
     "samples_dropped",
 )
+
+
+#: The one reconnect schedule of the studio and the CLI: the first try 0.5 s after the link is
+#: lost, then doubling, at most 2 s between tries, for as long as the connection is wanted.
+RECONNECT_FIRST_DELAY_S = 0.5
+RECONNECT_MAX_DELAY_S = 2.0
+#: How long one reconnect try looks for the unit's advertising before it counts as failed.
+RECONNECT_FIND_TIMEOUT_S = 3.0
+
+#: Given the link that failed, returns a usable link (the same one, or a reopened transport).
+Relink = Callable[[Link], Awaitable[Link]]
+
+
+def reconnect_delays_s() -> Iterator[float]:
+    """Seconds to wait before each reconnect try: 0.5, 1, 2, 2, 2, ..."""
+    delay_s = RECONNECT_FIRST_DELAY_S
+    while True:
+        yield delay_s
+        delay_s = min(delay_s * 2.0, RECONNECT_MAX_DELAY_S)
 
 
 class SessionState(enum.Enum):
@@ -204,7 +223,8 @@ class StreamSession:
         *,
         capacity_s: float = 120.0,
         auto_reconnect: bool = True,
-        max_reconnect_attempts: int = 5,
+        max_reconnect_attempts: int | None = None,
+        relink: Relink | None = None,
     ) -> None:
         self._link = link
         n = int(capacity_s * RATE_MAX_HZ)
@@ -220,9 +240,19 @@ class StreamSession:
         self._subscribed: set[str] = set()
         self._auto_reconnect = auto_reconnect
         self._max_attempts = max_reconnect_attempts
+        self._relink = relink
         self._reconnect_task: asyncio.Task[None] | None = None
         self._closing = False
+        self._stream_wanted = False
         self.reconnects = 0
+        #: unexpected disconnects (link losses) so far
+        self.link_losses = 0
+        #: outages as (lost, back) loop times; back is None while the link is still down
+        self.outages: list[tuple[float, float | None]] = []
+        #: tries of the reconnect in progress, the loop time of the next one, the last failure
+        self.reconnect_attempts = 0
+        self.next_reconnect_s: float | None = None
+        self.last_reconnect_error = ""
         # Run numbers: +1 at every (re)start of the stream, when the unit's counters restart at
         # 0. start() (also for a new rate) begins a run; a restart the client did not ask for
         # is detected per stream by its counter tracker.
@@ -329,6 +359,7 @@ class StreamSession:
                 raise SessionError(f"the unit refused to stop the stream: {exc}") from exc
             self.state = SessionState.CONNECTED
         self.config = config
+        self._stream_wanted = True
         await self._subscribe(config)
         try:
             await self._write(COMPASS_INTERVAL.uuid, bytes(Interval(config.rate_hz)))
@@ -374,6 +405,7 @@ class StreamSession:
 
     async def stop(self) -> None:
         """Stop streaming (the unit keeps its settings)."""
+        self._stream_wanted = False
         if self.config is not None and self._client is not None and self._client.is_connected:
             await self._write(COMPASS_CTRL.uuid, bytes(self.config.ctrl(streaming=False)))
         if self.state is SessionState.STREAMING:
@@ -490,36 +522,80 @@ class StreamSession:
     # ---------------------------------------------------------------- reconnect
 
     def _on_disconnected(self, _client: BleakClient) -> None:
-        if self._closing or self.state is SessionState.CLOSED:
+        if self._closing or self.state in (SessionState.CLOSED, SessionState.RECONNECTING):
             return
         was_streaming = self.state is SessionState.STREAMING
         log.warning("unit disconnected%s", " while streaming" if was_streaming else "")
-        if was_streaming and self._auto_reconnect and self._reconnect_task is None:
+        self.link_losses += 1
+        self.outages.append((self._loop_time(), None))
+        if self._auto_reconnect and self._reconnect_task is None:
             self.state = SessionState.RECONNECTING
             self._reconnect_task = asyncio.get_running_loop().create_task(self._reconnect())
         else:
             self.state = SessionState.IDLE
 
     async def _reconnect(self) -> None:
+        """Try again on the one schedule (`reconnect_delays_s`) until connected, closed,
+        `stop_reconnecting()`, or `max_reconnect_attempts` tries."""
+        self.reconnect_attempts = 0
         try:
-            delay_s = 0.1
-            for attempt in range(1, self._max_attempts + 1):
+            for attempt, delay_s in enumerate(reconnect_delays_s(), start=1):
+                if self._max_attempts is not None and attempt > self._max_attempts:
+                    break
+                self.next_reconnect_s = self._loop_time() + delay_s
+                await asyncio.sleep(delay_s)
+                self.next_reconnect_s = None
+                self.reconnect_attempts = attempt
                 try:
-                    address = self.unit.address if self.unit else None
-                    await self.connect(address, timeout_s=5.0)
-                    if self.config is not None:
-                        await self.start(self.config)
-                    self.reconnects += 1
-                    log.warning("reconnected (attempt %d)", attempt)
-                    return
+                    await self._reconnect_once()
                 except (TimeoutError, SessionError, LinkError, BleakError, OSError) as exc:
-                    log.warning("reconnect attempt %d failed: %s", attempt, exc)
-                    await asyncio.sleep(delay_s)
-                    delay_s = min(delay_s * 2, 2.0)
+                    self.last_reconnect_error = str(exc) or type(exc).__name__
+                    log.warning("reconnect try %d failed: %s", attempt, self.last_reconnect_error)
+                    continue
+                self.reconnects += 1
+                self._mark_back()
+                log.warning("reconnected (try %d)", attempt)
+                return
             self.state = SessionState.IDLE
-            log.error("gave up reconnecting after %d attempts", self._max_attempts)
+            log.error("gave up reconnecting after %d tries", self.reconnect_attempts)
         finally:
+            self.next_reconnect_s = None
             self._reconnect_task = None
+
+    async def _reconnect_once(self) -> None:
+        if self._relink is not None:
+            self._link = await self._relink(self._link)
+        address = self.unit.address if self.unit else None
+        await self.connect(address, timeout_s=RECONNECT_FIND_TIMEOUT_S)
+        self.state = SessionState.RECONNECTING  # until the stream is back on too
+        if not (self._stream_wanted and self.config is not None):
+            self.state = SessionState.CONNECTED
+            return
+        try:
+            await self.start(self.config)
+        except BaseException:
+            with contextlib.suppress(BleakError, TimeoutError, OSError):
+                await self.client.disconnect()
+            self.state = SessionState.RECONNECTING
+            raise
+
+    def _mark_back(self) -> None:
+        if self.outages and self.outages[-1][1] is None:
+            self.outages[-1] = (self.outages[-1][0], self._loop_time())
+
+    @property
+    def reconnecting(self) -> bool:
+        return self._reconnect_task is not None
+
+    async def stop_reconnecting(self) -> None:
+        """Give up the reconnect in progress (the user said so): the session goes idle."""
+        task = self._reconnect_task
+        if task is None:
+            return
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        self.state = SessionState.IDLE
 
     async def wait_reconnected(self) -> None:
         """Wait for a reconnect in progress (if any) to finish."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from compass_studio.session import (
     SessionState,
     StreamConfig,
     StreamSession,
+    reconnect_delays_s,
 )
 from protocol.messages import AccelMode
 
@@ -89,6 +91,33 @@ async def test_reconnect_after_dropped_connection() -> None:
     assert stats.reconnects == 1
     assert stats.received > before + 16
     assert session.run == 2
+    assert session.link_losses == 1
+    assert len(session.outages) == 1 and session.outages[0][1] is not None
+
+
+def test_reconnect_schedule_backs_off_to_two_seconds() -> None:
+    delays = list(itertools.islice(reconnect_delays_s(), 6))
+    assert delays == [0.5, 1.0, 2.0, 2.0, 2.0, 2.0]
+
+
+async def test_stop_reconnecting_leaves_the_session_idle() -> None:
+    async with (
+        open_link(LinkSpec(sim=True)) as link,
+        StreamSession(link, capacity_s=10) as session,
+    ):
+        await session.connect(timeout_s=5)
+        await session.start(StreamConfig(rate_hz=50))
+        assert link.emulated.faults.drop_connection()
+        for _ in range(100):
+            if session.reconnecting:
+                break
+            await asyncio.sleep(0.01)
+        assert session.state is SessionState.RECONNECTING
+        assert session.next_reconnect_s is not None  # the first try waits 0.5 s
+        await session.stop_reconnecting()
+        assert session.state is SessionState.IDLE
+        assert not session.reconnecting
+        assert session.reconnects == 0 and session.link_losses == 1
 
 
 async def test_no_unit_at_address() -> None:
