@@ -21,6 +21,8 @@ from collections.abc import Coroutine, Sequence
 from pathlib import Path
 from typing import Any, Literal, NoReturn, TypeVar
 
+from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
+
 log = logging.getLogger("compass_studio")
 
 T = TypeVar("T")
@@ -120,6 +122,15 @@ def build_parser() -> argparse.ArgumentParser:
     gui.add_argument(
         "--connect", action="store_true", dest="auto_connect", help="GUI: connect at start-up"
     )
+    gui.add_argument(
+        "--soak", type=_positive_float, metavar="S", help="GUI: run the liveness soak for S s"
+    )
+    gui.add_argument("--rate", type=int, default=200, metavar="HZ", help="soak: rate (200)")
+    gui.add_argument("--mode", choices=("heading", "raw"), default="raw", help="soak: streams")
+    gui.add_argument(
+        "--soak-write", action="store_true", help="soak: also write the calibration once"
+    )
+    gui.add_argument("--json", action="store_true", help="soak: figures as one JSON line")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log on stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -467,7 +478,18 @@ def cmd_gui(args: argparse.Namespace) -> int:
             "use a command: compass-studio {scan,stream,calibrate,replay,records} --help\n"
         )
         return EXIT_FAILED
+    soak = None
+    if args.soak is not None:
+        from compass_studio.gui.soak import SoakOptions
+
+        if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
+            raise UsageError(
+                f"--rate {args.rate}: the unit streams at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz"
+            )
+        soak = SoakOptions(args.soak, rate_hz=args.rate, mode=args.mode, write=args.soak_write)
     result: int = gui.main(
+        soak=soak,
+        json_out=bool(args.json),
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,

@@ -155,13 +155,21 @@ class Link:
         *,
         packet_produced_s: Callable[[int], float | None] | None = None,
         emulated: Any = None,
+        exit_status: Callable[[], int | None] | None = None,
     ) -> None:
         self.spec = spec
+        self._exit_status = exit_status
         self._scanner_kwargs = scanner_kwargs
         self._client_kwargs = client_kwargs
         self._packet_produced_s = packet_produced_s
         #: The emulated peripheral (sim only; tests inspect it). Never used by the studio itself.
         self.emulated = emulated
+
+    @property
+    def transport_exit_status(self) -> int | None:
+        """The exit status of the process behind this link once it died (the emulator's
+        `serve`); None while it runs or where there is no such process."""
+        return self._exit_status() if self._exit_status is not None else None
 
     @property
     def latency_measurable(self) -> bool:
@@ -480,7 +488,13 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 )
             moniker = f"tcp-client:{match['address']}"
             kwargs = bumble_backend_kwargs(moniker)
-            yield Link(spec, kwargs.scanner, kwargs.client, packet_produced_s=clock.produced_s)
+            yield Link(
+                spec,
+                kwargs.scanner,
+                kwargs.client,
+                packet_produced_s=clock.produced_s,
+                exit_status=lambda: process.returncode,
+            )
         finally:
             if moniker is not None:
                 with contextlib.suppress(Exception):

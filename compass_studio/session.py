@@ -584,6 +584,11 @@ class StreamSession:
             self.outages[-1] = (self.outages[-1][0], self._loop_time())
 
     @property
+    def last_arrival_s(self) -> float:
+        """Loop time the newest heading packet arrived (NaN: none yet)."""
+        return self._last_arrival_s
+
+    @property
     def reconnecting(self) -> bool:
         return self._reconnect_task is not None
 

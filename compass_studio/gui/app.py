@@ -10,17 +10,33 @@ the loop ends.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import json
 import logging
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from compass_studio.gui.soak import SoakOptions
 
 log = logging.getLogger(__name__)
 
 
-def run(options: Any = None, *, argv: list[str] | None = None) -> int:
-    """Open the main window and run until it closes. `options`: a `GuiOptions`, the CLI's
-    argparse namespace (its `sim`, `hci`, `scenario`, `seed`, `link_interval_ms`, `location`
-    attributes are used where present), a dict or None. Returns the exit status."""
+#: the window size of a soak: a 1366x768 laptop screen less its task bar
+SOAK_WINDOW_PX = (1366, 740)
+
+
+def run(
+    options: Any = None,
+    *,
+    argv: list[str] | None = None,
+    soak: SoakOptions | None = None,
+    json_out: bool = False,
+) -> int:
+    """Open the main window and run until it closes (or, with `soak`, run the soak and print
+    its figures). `options`: a `GuiOptions`, the CLI's argparse namespace (its `sim`, `hci`,
+    `scenario`, `seed`, `link_interval_ms`, `location` attributes are used where present), a
+    dict or None. Returns the exit status."""
     import qasync
     from PySide6.QtWidgets import QApplication
 
@@ -35,7 +51,12 @@ def run(options: Any = None, *, argv: list[str] | None = None) -> int:
     loop = qasync.QEventLoop(app)
     asyncio.set_event_loop(loop)
 
+    if soak is not None:
+        opts = dataclasses.replace(opts, auto_connect=True)
+
     async def main() -> int:
+        if soak is not None:
+            return await _soak(opts, soak, json_out=json_out)
         closed = asyncio.Event()
         window = MainWindow(opts)
         window.sig_closed.connect(closed.set)
@@ -53,3 +74,25 @@ def run(options: Any = None, *, argv: list[str] | None = None) -> int:
         return 130
     finally:
         asyncio.set_event_loop(None)
+
+
+async def _soak(opts: Any, soak: SoakOptions, *, json_out: bool) -> int:
+    from compass_studio.gui.main_window import MainWindow
+    from compass_studio.gui.soak import SoakError, run_soak
+
+    window = MainWindow(opts)
+    window.resize(*SOAK_WINDOW_PX)
+    window.show()
+    try:
+        result = await run_soak(window, soak)
+    except SoakError as exc:
+        sys.stderr.write(f"compass-studio: error: {exc}\n")
+        return 1
+    finally:
+        await window.controller.close()
+        window.close()
+    if json_out:
+        sys.stdout.write(json.dumps(result, separators=(",", ":")) + "\n")
+    else:
+        sys.stdout.write("".join(f"{key}: {value}\n" for key, value in result.items()))
+    return 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import html
 import math
+import time
 from dataclasses import dataclass
 
 from PySide6.QtCore import Qt, Signal
@@ -44,6 +45,9 @@ MODEL_NAMES = {
     FitModel.DIAGONAL: "7 parameters (V, diagonal W⁻¹, B)",
     FitModel.ELLIPSOID: "10 parameters (V, symmetric W⁻¹, B)",
 }
+#: figure table and verdict updates per second at most (refits come faster at high rates)
+REDRAW_HZ = 2.0
+
 STEP_NAMES = {
     "encode": "encode",
     "mtu": "check MTU",
@@ -183,6 +187,9 @@ class CalibrationPanel(QWidget):
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self._sequence = -1
+        self._shown_rows: list[FigureRow] = []
+        self._verdict_key = ""
+        self._next_refresh_s = 0.0
         self.howto = QLabel(
             "1. Start a stream with raw axes. 2. Turn the unit slowly through every orientation "
             "until the map is green and the verdict GOOD. 3. Write to unit: it is written, read "
@@ -249,6 +256,9 @@ class CalibrationPanel(QWidget):
         self.table.setFixedHeight(max(120, height + 2))
 
     def _set_verdict_style(self, key: str) -> None:
+        if key == self._verdict_key:  # a style sheet change re-polishes the widget: not per refit
+            return
+        self._verdict_key = key
         colour = theme.VERDICT_COLOURS.get(key, theme.VERDICT_COLOURS["none"])
         self.verdict.setStyleSheet(
             f"background: {colour}; color: white; font-size: 15pt; font-weight: 700;"
@@ -259,9 +269,11 @@ class CalibrationPanel(QWidget):
         accepted = snapshot.accepted if snapshot else None
         self.write_button.setEnabled(bool(can_write and accepted is not None))
         sequence = snapshot.sequence if snapshot else 0
-        if sequence == self._sequence:
+        now_s = time.monotonic()
+        if sequence == self._sequence or (snapshot is not None and now_s < self._next_refresh_s):
             return
         self._sequence = sequence
+        self._next_refresh_s = now_s + 1.0 / REDRAW_HZ
         if snapshot is None:
             self.show_report(None, None)
             return
@@ -274,6 +286,7 @@ class CalibrationPanel(QWidget):
             self.verdict.setText("COLLECTING SAMPLES")
             self._set_verdict_style("none")
             self.table.setRowCount(0)
+            self._shown_rows = []
             self.reasons.setText(
                 "Start a stream with raw axes and move the unit in a slow figure-eight."
             )
@@ -284,16 +297,9 @@ class CalibrationPanel(QWidget):
         self.verdict.setText(f"{key.upper()}  (refit #{sequence})")
         self._set_verdict_style(key)
         rows = figure_rows(report)
-        self.table.setRowCount(len(rows))
-        for r, row in enumerate(rows):
-            for c, text in enumerate((row.name, row.value, row.gate)):
-                item = QTableWidgetItem(text)
-                if c == 1 and row.grade:
-                    item.setForeground(pg_colour(theme.VERDICT_COLOURS[row.grade]))
-                    item.setToolTip(row.grade)
-                self.table.setItem(r, c, item)
-        self.table.resizeRowsToContents()
-        self._fit_table_height()
+        if rows != self._shown_rows:
+            self._shown_rows = rows
+            self._fill_table(rows)
         if report.reasons:
             items = []
             for reason in report.reasons:
@@ -311,6 +317,26 @@ class CalibrationPanel(QWidget):
             )
         else:
             self.ready.setText("Nothing to write yet: only good or acceptable fits are written.")
+
+    def _fill_table(self, rows: list[FigureRow]) -> None:
+        """Change only the cells whose text or grade changed; resize only for new rows."""
+        new_count = len(rows) != self.table.rowCount()
+        self.table.setRowCount(len(rows))
+        for r, row in enumerate(rows):
+            for c, text in enumerate((row.name, row.value, row.gate)):
+                item = self.table.item(r, c)
+                if item is None:
+                    item = QTableWidgetItem(text)
+                    self.table.setItem(r, c, item)
+                elif item.text() != text:
+                    item.setText(text)
+                if c == 1 and item.toolTip() != row.grade:
+                    colour = theme.VERDICT_COLOURS.get(row.grade, theme.VERDICT_COLOURS["none"])
+                    item.setForeground(pg_colour(colour))
+                    item.setToolTip(row.grade)
+        if new_count:
+            self.table.resizeRowsToContents()
+            self._fit_table_height()
 
     def show_writeback(self, report: WriteBackReport | None, *, running: bool = False) -> None:
         if running:

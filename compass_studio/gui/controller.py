@@ -16,6 +16,7 @@ interference inspection runs on the loop's default executor. Answers come back a
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import functools
 import logging
@@ -62,7 +63,7 @@ SESSION_CAPACITY_S = 60.0
 #: window of the live interference inspection (s) and how often it reruns (s)
 INTERFERENCE_WINDOW_S = 20.0
 INTERFERENCE_PERIOD_S = 1.0
-STATUS_PERIOD_S = 2.0
+STATUS_PERIOD_S = 1.0
 SCAN_TIMEOUT_S = 2.0
 CONNECT_TIMEOUT_S = 10.0
 
@@ -105,6 +106,8 @@ class StudioController(QObject):
         self._interference_task: asyncio.Future[InterferenceReport] | None = None
         self._interference_due_s = 0.0
         self._status_task: asyncio.Task[None] | None = None
+        #: how long each periodic status read took (s), for the soak's figures
+        self.status_read_s: collections.deque[float] = collections.deque(maxlen=3600)
         self._tasks: set[asyncio.Task[Any]] = set()
         self._closed = False
         site = options.site()
@@ -134,6 +137,15 @@ class StudioController(QObject):
     def busy(self) -> Busy:
         """The most important operation running (Busy.NONE when idle)."""
         return self.busy_ops.current
+
+    def loop_time(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    async def stop_reconnecting(self) -> None:
+        if self.session is not None:
+            await self.session.stop_reconnecting()
+            self._error("reconnecting stopped: connect again from the Unit panel")
+        self.sig_state_changed.emit(self.state_text())
 
     def state_text(self) -> str:
         if self.busy is not Busy.NONE:
@@ -316,10 +328,13 @@ class StudioController(QObject):
             if self.session.state not in (SessionState.CONNECTED, SessionState.STREAMING):
                 self.sig_state_changed.emit(self.state_text())
                 continue
+            start_s = time.perf_counter()
             try:
                 await self.read_status()
             except _LINK_ERRORS as exc:
                 log.debug("status read failed: %s", exc)
+            else:
+                self.status_read_s.append(time.perf_counter() - start_s)
             self.sig_state_changed.emit(self.state_text())
 
     async def start(self, config: StreamConfig) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 import pyqtgraph as pg
+from PySide6.QtGui import QBrush
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 from compass_studio.calibration import REGION_CENTRES, REGION_COUNT, CoverageReport, LiveSnapshot
@@ -46,6 +47,9 @@ class CoverageMap(QWidget):
         self.counts: tuple[int, ...] = (0,) * REGION_COUNT
         self._sequence = -1
         self._spots: list[pg.ScatterPlotItem] = []
+        # one shared brush per colour: per-point brush objects defeat pyqtgraph's symbol cache
+        self._brushes = {c: pg.mkBrush(c) for c in theme.COVERAGE_COLOURS}
+        self._shown_classes: tuple[int, ...] | None = None
         for col, (upper, idx) in enumerate(((True, self._upper_idx), (False, self._lower_idx))):
             plot = self.graphics.addPlot(
                 row=0,
@@ -78,7 +82,7 @@ class CoverageMap(QWidget):
                 y=xy[:, 1],
                 size=15,
                 pen=pg.mkPen("#ffffff", width=1),
-                brush=[pg.mkBrush(c) for c in count_colours(np.zeros(len(idx)))],
+                brush=self._brushes_for(np.zeros(len(idx))),
             )
             plot.addItem(spots)
             self._spots.append(spots)
@@ -103,6 +107,9 @@ class CoverageMap(QWidget):
         layout.addWidget(self.hint)
         layout.addWidget(caption)
 
+    def _brushes_for(self, counts: npt.ArrayLike) -> list[QBrush]:
+        return [self._brushes[c] for c in count_colours(counts)]
+
     def refresh(self, snapshot: LiveSnapshot | None) -> None:
         sequence = snapshot.sequence if snapshot else 0
         if sequence == self._sequence:
@@ -114,8 +121,11 @@ class CoverageMap(QWidget):
     def show_coverage(self, cov: CoverageReport | None) -> None:
         counts = np.array(cov.region_counts if cov else (0,) * REGION_COUNT)
         self.counts = tuple(int(c) for c in counts)
-        for spots, idx in zip(self._spots, (self._upper_idx, self._lower_idx), strict=True):
-            spots.setBrush([pg.mkBrush(c) for c in count_colours(counts[idx])])
+        classes = tuple(int(c) for c in np.minimum(counts, 3))
+        if classes != self._shown_classes:  # the dots change colour only now and then
+            self._shown_classes = classes
+            for spots, idx in zip(self._spots, (self._upper_idx, self._lower_idx), strict=True):
+                spots.setBrush(self._brushes_for(counts[idx]))
         covered = int(np.count_nonzero(counts))
         if cov is None:
             self.summary.setText(f"{covered} of {REGION_COUNT} regions covered")

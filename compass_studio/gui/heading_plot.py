@@ -14,14 +14,24 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
 from compass_studio.gui import theme
-from compass_studio.gui.livedata import heading_series
+from compass_studio.gui.livedata import heading_series, peak_decimate
+from compass_studio.link_health import LinkHealth
 from compass_studio.session import StreamSession
 
-CAPTION = "magnetic heading of the x axis,\nclockwise from magnetic north"
+CAPTION = (
+    "magnetic heading of the x axis,\nclockwise from magnetic north\n"
+    "(grey line under 0°: samples without a valid heading)"
+)
 NO_HEADING = (
     "the unit sends no valid heading yet: not calibrated, field invalid or sensor saturated. "
     "Move it in a figure-eight."
 )
+READOUT_STYLE = "font-size: 24pt; font-weight: 600;"
+READOUT_STALE_STYLE = "font-size: 24pt; font-weight: 600; color: #8c959f;"
+#: points drawn at most (about the plot's width in pixels); every sample stays in the ring
+MAX_DISPLAY_POINTS = 1200
+#: where samples without a valid heading are marked (deg: just under the 0° line)
+NO_HEADING_RUG_DEG = -12.0
 COMPASS_POINTS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
 
 
@@ -38,7 +48,14 @@ class HeadingPlot(QWidget):
         self.points_drawn = 0
         self.readout = QLabel("---.-°")
         self.readout.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        self.readout.setStyleSheet("font-size: 24pt; font-weight: 600;")
+        self.readout.setStyleSheet(READOUT_STYLE)
+        self._readout_text = "---.-°"
+        self._caption_text = CAPTION
+        self._stale_text = ""
+        self.stale_label = QLabel("")
+        self.stale_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.stale_label.setStyleSheet("color: #cf222e; font-weight: 600;")
+        self.stale_label.setVisible(False)
         self.readout.setMinimumWidth(215)
         self.caption = QLabel(CAPTION)
         self.caption.setAlignment(Qt.AlignmentFlag.AlignCenter)
@@ -47,6 +64,7 @@ class HeadingPlot(QWidget):
         side = QVBoxLayout()
         side.addStretch(1)
         side.addWidget(self.readout)
+        side.addWidget(self.stale_label)
         side.addWidget(self.caption)
         side.addStretch(1)
 
@@ -66,38 +84,66 @@ class HeadingPlot(QWidget):
                 ]
             ]
         )
-        self.curve = plot.plot(pen=theme.pen(theme.HEADING_COLOUR, 1.8))
+        # a cosmetic 1 px pen: Qt draws wider pens many times slower
+        self.curve = plot.plot(pen=theme.pen(theme.HEADING_COLOUR, 1.0))
+        self.no_heading_curve = plot.plot(pen=theme.pen(theme.REFERENCE_COLOUR, 1.0))
+        plot.disableAutoRange()
         layout = QHBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         layout.addLayout(side)
         layout.addWidget(self.plot_widget, 1)
 
-    def refresh(self, session: StreamSession | None) -> None:
+    def show_health(self, health: LinkHealth) -> None:
+        """Grey the readout and say how old it is when no fresh data arrives."""
+        stale = health.stale_text()
+        if stale == self._stale_text:
+            return
+        self._stale_text = stale
+        self.readout.setStyleSheet(READOUT_STALE_STYLE if stale else READOUT_STYLE)
+        self.stale_label.setText(stale)
+        self.stale_label.setVisible(bool(stale))
+
+    def painted_widgets(self) -> tuple[QWidget, ...]:
+        """The always-visible widgets whose paints count as display frames."""
+        return (self.readout, self.plot_widget.viewport())
+
+    def refresh(self, session: StreamSession | None, data_age_s: float = 0.0) -> None:
+        """Redraw from the session's heading ring; `data_age_s`: how long ago the newest sample
+        arrived, so the trace scrolls with the clock (and visibly stops when data stops)."""
         if session is None or session.config is None:
             return
         s = heading_series(session, self.window_s)
         n = s.count
         if n == 0:
             return
-        t = s.t_s[-n:]
-        h = s.values[-n:, 0]
-        finite = np.isfinite(h)
-        connect = s.connect[-n:] & finite & np.append(finite[1:], False)
-        if finite.any():
-            self.curve.setData(t[finite], h[finite], connect=connect[finite])
-        else:
-            self.curve.setData([], [])
-        self.points_drawn = int(finite.sum())
+        t = s.t_s[-n:] - (data_age_s if math.isfinite(data_age_s) else 0.0)
+        h = s.values[-n:, 0].copy()
+        breaks = ~s.connect[-n:]  # a wrap through 0/360, or a gap: no line to the next point
+        h_line = h.copy()
+        h_line[:-1][breaks[:-1]] = np.nan
+        t_draw, h_draw = peak_decimate(t, h_line, MAX_DISPLAY_POINTS)
+        self.curve.setData(t_draw, h_draw, connect="finite", skipFiniteCheck=False)
+        # samples that arrived without a valid heading: a grey line under the 0° grid line
+        rug = np.where(np.isfinite(h), np.nan, NO_HEADING_RUG_DEG)
+        t_rug, rug_draw = peak_decimate(t, rug, MAX_DISPLAY_POINTS)
+        self.no_heading_curve.setData(t_rug, rug_draw, connect="finite", skipFiniteCheck=False)
+        self.points_drawn = int(np.isfinite(h).sum())
         latest = float(h[-1])
         if math.isfinite(latest):
-            self.readout.setText(f"{latest:5.1f}° {compass_point(latest)}")
-            self.caption.setText(CAPTION)
+            self._set_readout(f"{latest:5.1f}° {compass_point(latest)}", CAPTION)
         else:
-            self.readout.setText("no heading")
-            self.caption.setText(NO_HEADING)
+            self._set_readout("no heading", NO_HEADING)
+
+    def _set_readout(self, text: str, caption: str) -> None:
+        if text != self._readout_text:
+            self._readout_text = text
+            self.readout.setText(text)
+        if caption != self._caption_text:
+            self._caption_text = caption
+            self.caption.setText(caption)
 
     def clear(self) -> None:
         self.curve.setData([], [])
+        self.no_heading_curve.setData([], [])
         self.points_drawn = 0
-        self.readout.setText("---.-°")
-        self.caption.setText(CAPTION)
+        self._set_readout("---.-°", CAPTION)

@@ -16,8 +16,13 @@ from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 from compass_studio.calibration import InterferenceReport
 from compass_studio.calibration.interference import DIP_TOLERANCE_DEG, FIELD_TOLERANCE_UT
 from compass_studio.gui import theme
+from compass_studio.gui.livedata import peak_decimate
 
 MAX_SEGMENTS_SHOWN = 12
+
+
+#: points per curve drawn at most (display only)
+MAX_DISPLAY_POINTS = 1200
 
 
 class InterferencePanel(QWidget):
@@ -88,10 +93,10 @@ class InterferencePanel(QWidget):
             self.clear()
             return
         t = report.t_s - report.t_s[-1]
-        self.field_curve.setData(t, report.field_ut)
+        self.field_curve.setData(*peak_decimate(t, report.field_ut, MAX_DISPLAY_POINTS))
         dip = report.dip_deg
         finite = np.isfinite(dip)
-        self.dip_curve.setData(t[finite], dip[finite])
+        self.dip_curve.setData(*peak_decimate(t[finite], dip[finite], MAX_DISPLAY_POINTS))
         exp_b = report.expected_field_ut
         self.field_expected.setValue(exp_b)
         self.band_hi.setValue(exp_b + FIELD_TOLERANCE_UT)

@@ -66,6 +66,27 @@ class Series:
         return self.values[-1] if self.count else None
 
 
+def peak_decimate(
+    t: FloatArray, values: FloatArray, max_points: int
+) -> tuple[FloatArray, FloatArray]:
+    """At most about `max_points` points of (t, values (n,) or (n, k)) for display only: each
+    bucket of consecutive samples becomes its minimum and maximum (per column), so peaks
+    survive; a bucket holding a NaN becomes a NaN (a line break stays a break)."""
+    n = t.shape[0]
+    if n <= max_points:
+        return t, values
+    k = math.ceil(2 * n / max_points)  # samples per bucket; each bucket gives 2 points
+    m = n // k
+    start = n - m * k  # keep the newest samples whole
+    tb = t[start:].reshape(m, k)
+    v = values[start:]
+    vb = v.reshape(m, k, *v.shape[1:])
+    out_t = np.stack((tb[:, 0], tb[:, -1]), axis=1).reshape(2 * m)
+    lo, hi = vb.min(axis=1), vb.max(axis=1)  # NaN in a bucket propagates: a gap
+    out_v = np.stack((lo, hi), axis=1).reshape(2 * m, *v.shape[1:])
+    return out_t, out_v
+
+
 def window_points(rate_hz: float, window_s: float) -> int:
     return max(8, math.ceil(rate_hz * window_s))
 

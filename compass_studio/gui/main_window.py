@@ -34,15 +34,18 @@ from compass_studio.gui.calibration_panel import CalibrationPanel
 from compass_studio.gui.controller import Busy, StudioController
 from compass_studio.gui.coverage_map import CoverageMap
 from compass_studio.gui.device_panel import DevicePanel
+from compass_studio.gui.display_clock import DisplayClock
 from compass_studio.gui.ellipsoid_view import EllipsoidView
 from compass_studio.gui.gl_support import gl_unavailable_reason
 from compass_studio.gui.heading_plot import HeadingPlot
 from compass_studio.gui.interference_panel import InterferencePanel
+from compass_studio.gui.link_banner import LinkBanner
 from compass_studio.gui.options import GuiOptions, gui_sim_scenarios
 from compass_studio.gui.raw_plot import RawAxesPlot
 from compass_studio.gui.site_panel import SitePanel
 from compass_studio.gui.status_bar import StudioStatusBar
 from compass_studio.gui.stream_controls import StreamControls
+from compass_studio.link_health import link_health
 from compass_studio.session import StreamConfig
 from protocol import Status
 
@@ -125,6 +128,8 @@ class MainWindow(QMainWindow):
         centre = QWidget()
         centre_layout = QVBoxLayout(centre)
         centre_layout.setContentsMargins(0, 0, 0, 0)
+        self.link_banner = LinkBanner()
+        centre_layout.addWidget(self.link_banner)
         centre_layout.addWidget(self.message)
         centre_layout.addWidget(centre_split, 1)
 
@@ -154,9 +159,7 @@ class MainWindow(QMainWindow):
         self._message_timer = QTimer(self)
         self._message_timer.setSingleShot(True)
         self._message_timer.timeout.connect(lambda: self.message.setVisible(False))
-        self.timer = QTimer(self)
-        self.timer.setInterval(int(1000 / theme.DISPLAY_FPS))
-        self.timer.timeout.connect(self._on_tick)
+        self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()
         self.ticks = 0
 
@@ -177,6 +180,9 @@ class MainWindow(QMainWindow):
         p.sig_write_requested.connect(self._on_write_requested)
         p.sig_export_requested.connect(self._on_export_requested)
         p.sig_reset_requested.connect(c.reset_calibration)
+        self.link_banner.sig_stop_trying.connect(
+            lambda: c.spawn(c.stop_reconnecting(), "stop reconnecting")
+        )
         c.sig_units_found.connect(d.show_units)
         c.sig_state_changed.connect(self._on_state_changed)
         c.sig_message.connect(self._on_message)
@@ -262,8 +268,11 @@ class MainWindow(QMainWindow):
         try:
             c.pump()
             session = c.session
+            health = link_health(session, c.loop_time())
+            self.link_banner.show_health(health)
+            self.heading_plot.show_health(health)
             snapshot = c.calibrator.snapshot
-            self.heading_plot.refresh(session)
+            self.heading_plot.refresh(session, health.data_age_s)
             tab = self.tabs.currentIndex()
             if tab == TAB_RAW:
                 self.raw_plot.refresh(session)

@@ -7,18 +7,30 @@ Owns `RawAxesPlot`. GUI thread; `refresh(session)` runs on the display timer and
 
 from __future__ import annotations
 
+import functools
 import time
 
+import numpy as np
 import pyqtgraph as pg
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 from compass_studio.gui import theme
-from compass_studio.gui.livedata import Series, accel_series, raw_series
+from compass_studio.gui.livedata import Series, accel_series, peak_decimate, raw_series
+from compass_studio.gui.plot_range import RangeKeeper
 from compass_studio.session import StreamSession
 from protocol import AccelMode
 
+#: points per curve drawn at most (display only: every sample stays in the ring)
+MAX_DISPLAY_POINTS = 800
+#: smallest y span shown: magnetometer uT, accelerometer m/s^2, compass_accel stream
+MIN_SPANS = (10.0, 2.0, 2.0)
+
 #: redraws per second at most (nine curves; the heading view keeps the full display rate)
 REDRAW_HZ = 15.0
+
+
+def _set_y(plot: pg.PlotItem, lo: float, hi: float) -> None:
+    plot.setYRange(lo, hi, padding=0.0)
 
 
 class RawAxesPlot(QWidget):
@@ -46,13 +58,17 @@ class RawAxesPlot(QWidget):
             plot.addLegend(offset=(-10, 5), colCount=3, brush=pg.mkBrush(255, 255, 255, 210))
             plot.setXRange(-window_s, 0.0, padding=0.01)
             plot.setMouseEnabled(x=False, y=True)
-            plot.enableAutoRange(axis="y")
+            plot.disableAutoRange()
             self._curves.append(
                 [
                     plot.plot(pen=theme.pen(c), name=n)
                     for c, n in zip(theme.AXIS_COLOURS, theme.AXIS_NAMES, strict=True)
                 ]
             )
+        self._ranges = [
+            RangeKeeper(functools.partial(_set_y, plot), min_span)
+            for plot, min_span in zip(self._plots, MIN_SPANS, strict=True)
+        ]
         self.acc_plot.setXLink(self.mag_plot)
         self.stream_plot.setXLink(self.mag_plot)
         self._accel_mode: AccelMode | None = None
@@ -71,8 +87,13 @@ class RawAxesPlot(QWidget):
 
     def _draw(self, index: int, series: Series) -> int:
         n = series.count
+        if n == 0:
+            return 0
+        t, values = peak_decimate(series.t_s[-n:], series.values[-n:], MAX_DISPLAY_POINTS)
         for axis, curve in enumerate(self._curves[index]):
-            curve.setData(series.t_s[-n:], series.values[-n:, axis])
+            curve.setData(t, values[:, axis], skipFiniteCheck=True)
+        with np.errstate(invalid="ignore"):
+            self._ranges[index].update(float(np.nanmin(values)), float(np.nanmax(values)))
         return n
 
     def refresh(self, session: StreamSession | None) -> None:
@@ -101,6 +122,8 @@ class RawAxesPlot(QWidget):
             self._draw(2, accel_series(session, self.window_s))
 
     def clear(self) -> None:
+        for keeper in self._ranges:
+            keeper.reset()
         for curves in self._curves:
             for curve in curves:
                 curve.setData([], [])

@@ -125,6 +125,12 @@ class StreamControls(QGroupBox):
             gyro_tilt=self.gyro_box.isChecked(),
         )
 
+    def set_request(self, rate_hz: int, *, raw: bool) -> None:
+        """Preset the rate and the mode (heading only, or heading + raw axes)."""
+        self.rate_edit.setText(str(rate_hz))
+        modes = [value for _text, value in MODE_CHOICES]
+        self.mode_combo.setCurrentIndex(modes.index(raw))
+
     def _on_start_clicked(self) -> None:
         try:
             config = self.config()

@@ -38,7 +38,8 @@ def apply() -> None:
     _applied = True
 
 
-def pen(colour: str, width: float = 1.5) -> pg.QtGui.QPen:
+def pen(colour: str, width: float = 1.0) -> pg.QtGui.QPen:
+    """A pen; keep the width at 1 (cosmetic) on live curves: Qt draws wider lines far slower."""
     return pg.mkPen(colour, width=width)
 
 
