@@ -4,22 +4,15 @@
 - `--hardware` runs tests marked `hardware` (a real Bluetooth adapter and an Oloni unit).
 Skipped tests are reported as skipped with the reason, never counted as passed.
 
-Every test has a deadline (`timeout` in pyproject.toml, pytest-timeout). Outside tests/gui it
-uses SIGALRM: the stalled test fails with "Timeout (>N s)" and the run goes on. Under qasync a
-stalled GUI test waits inside Qt's event loop, where no Python code runs to receive that
-signal, so tests/gui use pytest-timeout's thread method: a watchdog thread prints the test's
-name and every thread's stack, and ends the run with exit status 1.
+Every test has a deadline (`timeout` in pyproject.toml, pytest-timeout); the GUI tests under
+qasync get the watchdog of tests/support/timeouts.py, loaded here.
 """
 
 from __future__ import annotations
 
-import threading
-from pathlib import Path
-
 import pytest
-import pytest_timeout
 
-GUI_TESTS = Path(__file__).parent / "gui"
+pytest_plugins = ["tests.support.timeouts"]
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -40,28 +33,3 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         for item in items:
             if marker in item.keywords:
                 item.add_marker(skip)
-
-
-def _timeout_and_exit(item: pytest.Item, settings: pytest_timeout.Settings) -> None:
-    item.config.get_terminal_writer().line(
-        f"\n{item.nodeid}: no result after {settings.timeout:g} s (pytest-timeout, thread "
-        "method: a GUI test; the stacks follow and the run stops)"
-    )
-    pytest_timeout.timeout_timer(item, settings)
-
-
-def pytest_timeout_set_timer(item: pytest.Item, settings: pytest_timeout.Settings) -> bool | None:
-    """tests/gui: the thread method, which interrupts a blocked Qt loop too."""
-    if settings.method != "signal" or GUI_TESTS not in item.path.parents:
-        return None  # pytest-timeout's own timer
-    timer = threading.Timer(settings.timeout, _timeout_and_exit, (item, settings))
-    timer.name = f"pytest-timeout {item.nodeid}"
-    timer.daemon = True
-
-    def cancel() -> None:
-        timer.cancel()
-        timer.join()
-
-    item.cancel_timeout = cancel  # type: ignore[attr-defined]  # read by pytest-timeout
-    timer.start()
-    return True

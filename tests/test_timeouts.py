@@ -1,8 +1,9 @@
 """Every test has a deadline: a stalled test ends in bounded time with a clear message.
 
 Runs the stalled cases of tests/stall_cases.py and tests/gui/stall_cases.py in a child pytest
-with a 3 s timeout. Outside tests/gui the stalled test fails and the run goes on; a GUI test
-stalled inside the qasync (Qt) loop ends the run with its name, the stacks and exit status 1.
+with a 3 s timeout. A stalled test fails and the run goes on (a GUI test stalled on the qasync
+loop too: its tasks are cancelled); a GUI test whose loop thread is stuck ends the run with its
+name, the stacks and exit status 1, 10 s later (tests/support/timeouts.py).
 """
 
 from __future__ import annotations
@@ -34,13 +35,22 @@ def test_a_stalled_test_fails_and_the_run_goes_on() -> None:
     assert "2 failed, 1 passed" in out
 
 
-@pytest.mark.parametrize(
-    "case", ["test_waits_forever_on_an_idle_qt_loop", "test_blocks_the_qt_loop"]
-)
-def test_a_stalled_gui_test_ends_the_run_with_its_name_and_stacks(case: str) -> None:
+def test_a_gui_test_stalled_on_the_qt_loop_fails_and_the_run_goes_on() -> None:
     pytest.importorskip("qasync")
-    proc = _child_pytest(f"tests/gui/stall_cases.py::{case}", "-q")
+    case = "tests/gui/stall_cases.py::test_waits_forever_on_an_idle_qt_loop"
+    proc = _child_pytest(case, "tests/gui/stall_cases.py::test_after_the_stall", "-q")
     out = proc.stdout + proc.stderr
     assert proc.returncode == 1, out
-    assert f"stall_cases.py::{case}: no result after 3 s (pytest-timeout" in out
-    assert "Stack of MainThread" in out  # where the loop's thread was (Qt's exec when idle)
+    assert f"CancelledError: pytest-timeout: {case} had no result after 3 s" in out
+    assert "1 failed, 1 passed" in out
+
+
+def test_a_gui_test_that_blocks_the_loop_ends_the_run_with_its_name_and_stacks() -> None:
+    pytest.importorskip("qasync")
+    case = "tests/gui/stall_cases.py::test_blocks_the_qt_loop"
+    proc = _child_pytest(case, "tests/gui/stall_cases.py::test_after_the_stall", "-q")
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert f"{case}: no result after 3 s, and none 10 s after its tasks were cancelled" in out
+    assert "Stack of MainThread" in out and "in test_blocks_the_qt_loop" in out
+    assert "passed" not in out  # the run stopped there

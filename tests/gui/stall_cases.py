@@ -14,3 +14,7 @@ async def test_waits_forever_on_an_idle_qt_loop() -> None:
 
 async def test_blocks_the_qt_loop() -> None:
     threading.Event().wait()  # the loop's own thread is stuck: no callback ever runs
+
+
+def test_after_the_stall() -> None:
+    assert 1 + 1 == 2
