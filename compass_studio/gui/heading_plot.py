@@ -85,8 +85,11 @@ class HeadingPlot(QWidget):
             ]
         )
         # a cosmetic 1 px pen: Qt draws wider pens many times slower
-        self.curve = plot.plot(pen=theme.pen(theme.HEADING_COLOUR, 1.0))
-        self.no_heading_curve = plot.plot(pen=theme.pen(theme.REFERENCE_COLOUR, 1.0))
+        # plain curve items: PlotDataItem's extra processing per update is not needed here
+        self.curve = pg.PlotCurveItem(pen=theme.pen(theme.HEADING_COLOUR, 1.0))
+        self.no_heading_curve = pg.PlotCurveItem(pen=theme.pen(theme.REFERENCE_COLOUR, 1.0))
+        plot.addItem(self.curve)
+        plot.addItem(self.no_heading_curve)
         plot.disableAutoRange()
         layout = QHBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
@@ -122,11 +125,11 @@ class HeadingPlot(QWidget):
         h_line = h.copy()
         h_line[:-1][breaks[:-1]] = np.nan
         t_draw, h_draw = peak_decimate(t, h_line, MAX_DISPLAY_POINTS)
-        self.curve.setData(t_draw, h_draw, connect="finite", skipFiniteCheck=False)
+        self.curve.setData(x=t_draw, y=h_draw, connect="finite")
         # samples that arrived without a valid heading: a grey line under the 0° grid line
         rug = np.where(np.isfinite(h), np.nan, NO_HEADING_RUG_DEG)
         t_rug, rug_draw = peak_decimate(t, rug, MAX_DISPLAY_POINTS)
-        self.no_heading_curve.setData(t_rug, rug_draw, connect="finite", skipFiniteCheck=False)
+        self.no_heading_curve.setData(x=t_rug, y=rug_draw, connect="finite")
         self.points_drawn = int(np.isfinite(h).sum())
         latest = float(h[-1])
         if math.isfinite(latest):
@@ -143,7 +146,7 @@ class HeadingPlot(QWidget):
             self.caption.setText(caption)
 
     def clear(self) -> None:
-        self.curve.setData([], [])
-        self.no_heading_curve.setData([], [])
+        self.curve.setData(x=[], y=[])
+        self.no_heading_curve.setData(x=[], y=[])
         self.points_drawn = 0
         self._set_readout("---.-°", CAPTION)

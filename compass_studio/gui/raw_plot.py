@@ -29,6 +29,13 @@ MIN_SPANS = (10.0, 2.0, 2.0)
 REDRAW_HZ = 15.0
 
 
+def _curve(plot: pg.PlotItem, pen: pg.QtGui.QPen, name: str) -> pg.PlotCurveItem:
+    """A plain curve item with a legend entry (lighter per update than PlotDataItem)."""
+    curve = pg.PlotCurveItem(pen=pen, name=name)
+    plot.addItem(curve)
+    return curve
+
+
 def _set_y(plot: pg.PlotItem, lo: float, hi: float) -> None:
     plot.setYRange(lo, hi, padding=0.0)
 
@@ -53,7 +60,7 @@ class RawAxesPlot(QWidget):
         self.stream_plot = self.graphics.addPlot(row=2, col=0, title="compass_accel stream")
         theme.style_plot(self.stream_plot, "a", "m/s²", "time", "s")
         self._plots = (self.mag_plot, self.acc_plot, self.stream_plot)
-        self._curves: list[list[pg.PlotDataItem]] = []
+        self._curves: list[list[pg.PlotCurveItem]] = []
         for plot in self._plots:
             plot.addLegend(offset=(-10, 5), colCount=3, brush=pg.mkBrush(255, 255, 255, 210))
             plot.setXRange(-window_s, 0.0, padding=0.01)
@@ -61,7 +68,7 @@ class RawAxesPlot(QWidget):
             plot.disableAutoRange()
             self._curves.append(
                 [
-                    plot.plot(pen=theme.pen(c), name=n)
+                    _curve(plot, theme.pen(c), n)
                     for c, n in zip(theme.AXIS_COLOURS, theme.AXIS_NAMES, strict=True)
                 ]
             )
@@ -91,7 +98,7 @@ class RawAxesPlot(QWidget):
             return 0
         t, values = peak_decimate(series.t_s[-n:], series.values[-n:], MAX_DISPLAY_POINTS)
         for axis, curve in enumerate(self._curves[index]):
-            curve.setData(t, values[:, axis], skipFiniteCheck=True)
+            curve.setData(x=t, y=values[:, axis], connect="finite")
         with np.errstate(invalid="ignore"):
             self._ranges[index].update(float(np.nanmin(values)), float(np.nanmax(values)))
         return n
@@ -126,5 +133,5 @@ class RawAxesPlot(QWidget):
             keeper.reset()
         for curves in self._curves:
             for curve in curves:
-                curve.setData([], [])
+                curve.setData(x=[], y=[])
         self.points_drawn = 0
