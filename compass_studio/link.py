@@ -52,7 +52,7 @@ DEFAULT_SIM_SCENARIO = "static-flat"
 SIM_NVM_DIR_ENV = "COMPASS_STUDIO_EMULATOR_DIR"
 #: How long the emulator process may take to say it listens, and to stop after SIGTERM.
 SIM_PROCESS_START_TIMEOUT_S = 30.0
-SIM_PROCESS_STOP_TIMEOUT_S = 5.0
+SIM_PROCESS_STOP_TIMEOUT_S = 1.0  # serve stops in ~0.1 s; a stuck one is killed
 #: The emulator process rotates its latency side channel at this size (two segments kept), so
 #: it stays bounded (it grows about 9 MB an hour while streaming).
 SIDE_CHANNEL_MAX_BYTES = 1 << 20

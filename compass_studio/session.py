@@ -521,6 +521,18 @@ class StreamSession:
 
     # ---------------------------------------------------------------- reconnect
 
+    def declare_link_lost(self, reason: str) -> None:
+        """The caller knows the link is gone (its transport process died) before any
+        disconnect event: handle it as one (reconnect on the schedule)."""
+        if self._client is not None and self.state not in (
+            SessionState.IDLE,
+            SessionState.CLOSED,
+            SessionState.RECONNECTING,
+        ):
+            log.warning("link lost: %s", reason)
+            self.last_reconnect_error = reason
+            self._on_disconnected(self._client)
+
     def _on_disconnected(self, _client: BleakClient) -> None:
         if self._closing or self.state in (SessionState.CLOSED, SessionState.RECONNECTING):
             return

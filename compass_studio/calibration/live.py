@@ -172,6 +172,12 @@ class LiveCalibrator:
         if self._own_executor:
             self._executor.shutdown(wait=True, cancel_futures=True)
 
+    def close_soon(self) -> None:
+        """Like close(), without waiting for a refit in progress (it finishes on its own)."""
+        self._closed = True
+        if self._own_executor:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+
     def __enter__(self) -> LiveCalibrator:
         return self
 

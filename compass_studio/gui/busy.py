@@ -21,10 +21,17 @@ class Busy(enum.Enum):
     CONNECTING = "connecting"
     STARTING = "starting stream"
     WRITING = "writing calibration"
+    DISCONNECTING = "disconnecting"
 
 
 #: Most important first: the label shows the first one running.
-BUSY_PRIORITY: tuple[Busy, ...] = (Busy.WRITING, Busy.CONNECTING, Busy.STARTING, Busy.SCANNING)
+BUSY_PRIORITY: tuple[Busy, ...] = (
+    Busy.WRITING,
+    Busy.DISCONNECTING,
+    Busy.CONNECTING,
+    Busy.STARTING,
+    Busy.SCANNING,
+)
 
 
 class BusyTracker:

@@ -64,6 +64,12 @@ SESSION_CAPACITY_S = 60.0
 INTERFERENCE_WINDOW_S = 20.0
 INTERFERENCE_PERIOD_S = 1.0
 STATUS_PERIOD_S = 1.0
+#: a status read that takes longer counts as failed (the link is then checked)
+STATUS_READ_TIMEOUT_S = 3.0
+#: disconnecting (stop the stream, drop the connection) gives up after this long
+DISCONNECT_TIMEOUT_S = 1.5
+#: closing the studio (disconnect, close the link and the emulator process) takes at most
+CLOSE_TIMEOUT_S = 2.5
 SCAN_TIMEOUT_S = 2.0
 CONNECT_TIMEOUT_S = 10.0
 
@@ -220,6 +226,42 @@ class StudioController(QObject):
         self.sig_state_changed.emit(self.state_text())
         return link
 
+    async def _relink(self, link: Link) -> Link:
+        """The session's reconnect asks for a usable link: if the emulator process behind it
+        died, say so and start a new one (the session then finds the unit on it)."""
+        if link is not self.link:
+            return self.link or link
+        status = link.transport_exit_status
+        if status is None:
+            return link
+        self._error(
+            f"the emulated unit's process stopped (exit status {status}): starting a new one"
+        )
+        async with self._link_lock:
+            stack, self._link_stack, self.link = self._link_stack, None, None
+            if stack is not None:
+                with contextlib.suppress(Exception):
+                    await stack.aclose()
+            spec = self.options.link_spec(self.scenario)
+            new_stack = contextlib.AsyncExitStack()
+            try:
+                new_link = await new_stack.enter_async_context(open_link(spec))
+            except BaseException:
+                await new_stack.aclose()
+                raise
+            self._link_stack, self.link, self._link_spec = new_stack, new_link, spec
+        self._info("a new emulated unit process is running: reconnecting")
+        return new_link
+
+    def _check_transport(self) -> None:
+        """A dead emulator process sends no disconnect event: tell the session."""
+        link, session = self.link, self.session
+        if link is None or session is None:
+            return
+        status = link.transport_exit_status
+        if status is not None:
+            session.declare_link_lost(f"the emulated unit's process exited with status {status}")
+
     async def _close_link(self) -> None:
         async with self._link_lock:
             await self._close_link_unlocked()
@@ -268,7 +310,7 @@ class StudioController(QObject):
         try:
             link = await self.ensure_link()
             await self.disconnect_unit()
-            session = StreamSession(link, capacity_s=SESSION_CAPACITY_S)
+            session = StreamSession(link, capacity_s=SESSION_CAPACITY_S, relink=self._relink)
             try:
                 unit = await session.connect(address, timeout_s=CONNECT_TIMEOUT_S)
             except BaseException:
@@ -292,7 +334,15 @@ class StudioController(QObject):
             self._status_task = None
         session, self.session = self.session, None
         if session is not None:
-            await session.close()
+            self._busy_enter(Busy.DISCONNECTING)
+            try:
+                await asyncio.wait_for(session.close(), DISCONNECT_TIMEOUT_S)
+            except TimeoutError:
+                log.warning(
+                    "the unit did not answer the disconnect within %g s", DISCONNECT_TIMEOUT_S
+                )
+            finally:
+                self._busy_leave(Busy.DISCONNECTING)
             self._info("disconnected")
         self.unit_status = None
         self.unit_calibration = None
@@ -323,6 +373,7 @@ class StudioController(QObject):
     async def _poll_status(self) -> None:
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
+            self._check_transport()
             if self.busy_ops.is_running(Busy.WRITING) or self.session is None:
                 continue
             if self.session.state not in (SessionState.CONNECTED, SessionState.STREAMING):
@@ -330,7 +381,7 @@ class StudioController(QObject):
                 continue
             start_s = time.perf_counter()
             try:
-                await self.read_status()
+                await asyncio.wait_for(self.read_status(), STATUS_READ_TIMEOUT_S)
             except _LINK_ERRORS as exc:
                 log.debug("status read failed: %s", exc)
             else:
@@ -516,9 +567,17 @@ class StudioController(QObject):
     # ------------------------------------------------------------------ shutdown
 
     async def close(self) -> None:
+        """Stop everything within CLOSE_TIMEOUT_S, whatever state the link is in."""
         if self._closed:
             return
         self._closed = True
+        try:
+            await asyncio.wait_for(self._close_all(), CLOSE_TIMEOUT_S)
+        except TimeoutError:
+            log.warning("closing took longer than %g s; leaving the rest", CLOSE_TIMEOUT_S)
+        self.calibrator.close_soon()
+
+    async def _close_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
         for task in list(self._tasks):
@@ -529,4 +588,3 @@ class StudioController(QObject):
         if self._interference_task is not None:
             with contextlib.suppress(Exception):
                 await self._interference_task
-        await asyncio.get_running_loop().run_in_executor(None, self.calibrator.close)

@@ -23,22 +23,25 @@ class LinkBanner(QFrame):
             "#linkBanner { background: #ffebe9; border: 1px solid #cf222e; border-radius: 4px; }"
             " QLabel { color: #a40e26; font-weight: 600; }"
         )
-        self.text = QLabel("")
-        self.text.setWordWrap(True)
-        self.text.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.label = QLabel("")
+        self.label.setWordWrap(True)
+        self.label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
         self.stop_button = QPushButton("Stop trying")
         self.dismiss_button = QPushButton("Dismiss")
         self.stop_button.clicked.connect(self.sig_stop_trying)
         self.dismiss_button.clicked.connect(self._on_dismiss)
         layout = QHBoxLayout(self)
         layout.setContentsMargins(8, 4, 8, 4)
-        layout.addWidget(self.text, 1)
+        layout.addWidget(self.label, 1)
         layout.addWidget(self.stop_button)
         layout.addWidget(self.dismiss_button)
         self.notices = 0
         self._dismissed = False
         self._shown_text = ""
         self.setVisible(False)
+
+    def text(self) -> str:
+        return self.label.text()
 
     def show_health(self, health: LinkHealth) -> None:
         if not health.link_lost:
@@ -54,7 +57,7 @@ class LinkBanner(QFrame):
         if text == self._shown_text:
             return
         self._shown_text = text
-        self.text.setText(text)
+        self.label.setText(text)
         self.setVisible(bool(text))
 
     def _on_dismiss(self) -> None:

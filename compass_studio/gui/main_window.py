@@ -14,12 +14,11 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from PySide6.QtCore import Qt, QTimer, Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QCloseEvent
 from PySide6.QtWidgets import (
     QFileDialog,
     QGroupBox,
-    QLabel,
     QMainWindow,
     QScrollArea,
     QSplitter,
@@ -40,6 +39,7 @@ from compass_studio.gui.gl_support import gl_unavailable_reason
 from compass_studio.gui.heading_plot import HeadingPlot
 from compass_studio.gui.interference_panel import InterferencePanel
 from compass_studio.gui.link_banner import LinkBanner
+from compass_studio.gui.message_bar import MessageBar
 from compass_studio.gui.options import GuiOptions, gui_sim_scenarios
 from compass_studio.gui.raw_plot import RawAxesPlot
 from compass_studio.gui.site_panel import SitePanel
@@ -55,7 +55,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 TAB_RAW, TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_3D = 0, 1, 2, 3
-INFO_MESSAGE_S = 8.0
 
 
 def _scroll(widget: QWidget, width: int) -> QScrollArea:
@@ -91,9 +90,6 @@ class MainWindow(QMainWindow):
         left_layout.addWidget(self.site_panel)
         left_layout.addStretch(1)
 
-        self.message = QLabel("")
-        self.message.setWordWrap(True)
-        self.message.setVisible(False)
         self.heading_plot = HeadingPlot()
         self.raw_plot = RawAxesPlot()
         self.ellipsoid_view = EllipsoidView()
@@ -128,6 +124,8 @@ class MainWindow(QMainWindow):
         centre = QWidget()
         centre_layout = QVBoxLayout(centre)
         centre_layout.setContentsMargins(0, 0, 0, 0)
+        self.status_bar = StudioStatusBar()
+        self.message = MessageBar(self.status_bar)
         self.link_banner = LinkBanner()
         centre_layout.addWidget(self.link_banner)
         centre_layout.addWidget(self.message)
@@ -152,13 +150,9 @@ class MainWindow(QMainWindow):
         split.setStretchFactor(1, 1)
         split.setStretchFactor(2, 0)
         self.setCentralWidget(split)
-        self.status_bar = StudioStatusBar()
         self.setStatusBar(self.status_bar)
 
         self._wire()
-        self._message_timer = QTimer(self)
-        self._message_timer.setSingleShot(True)
-        self._message_timer.timeout.connect(lambda: self.message.setVisible(False))
         self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()
         self.ticks = 0
@@ -208,17 +202,7 @@ class MainWindow(QMainWindow):
         self.status_bar.refresh(c)
 
     def _on_message(self, level: str, text: str) -> None:
-        colour = "#cf222e" if level == "error" else "#0969da"
-        background = "#ffebe9" if level == "error" else "#ddf4ff"
-        self.message.setText(("⚠ " if level == "error" else "") + text)
-        self.message.setStyleSheet(
-            f"color: {colour}; background: {background}; padding: 6px; font-weight: 600;"
-        )
-        self.message.setVisible(True)
-        if level == "error":
-            self._message_timer.stop()
-        else:
-            self._message_timer.start(int(INFO_MESSAGE_S * 1000))
+        self.message.show_message(level, text)
 
     def _on_unit_status(self, status: Status) -> None:
         c = self.controller
