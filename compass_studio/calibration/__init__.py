@@ -36,7 +36,12 @@ from compass_studio.calibration.model import (
 from compass_studio.calibration.quality import DEFAULT_GATES, Gates, Limit, assess
 from compass_studio.calibration.records import CalibrationRecord, RecordStore, record_from_report
 from compass_studio.calibration.sample_selector import SampleSelector, SampleSet
-from compass_studio.calibration.writeback import StepResult, WriteBackReport, write_calibration
+from compass_studio.calibration.writeback import (
+    StepResult,
+    WriteBackReport,
+    discard_calibration,
+    write_calibration,
+)
 
 __all__ = [
     "DEFAULT_GATES",
@@ -69,6 +74,7 @@ __all__ = [
     "assess",
     "calibrate",
     "coverage",
+    "discard_calibration",
     "expected_field",
     "fit",
     "fit_diagonal",

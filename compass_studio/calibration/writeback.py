@@ -39,6 +39,11 @@ _log = logging.getLogger(__name__)
 
 #: smallest ATT MTU that carries the calibration write (48 bytes + opcode and handle: 51)
 CALIBRATION_WRITE_MIN_MTU = CALIBRATION_LENGTH + ATT_NOTIFY_OVERHEAD
+#: why a GATT step failed (the start of its message)
+LINK_LOST = "link lost"
+TIMED_OUT = "timed out"
+REFUSED = "refused"
+
 #: read-back tolerances (the wire carries f32: a correct unit echoes the bytes exactly)
 OFFSET_TOLERANCE_UT = 1e-3
 SOFT_IRON_TOLERANCE = 1e-5
@@ -68,6 +73,14 @@ class StepResult:
     message: str
     elapsed_s: float = 0.0
 
+    @property
+    def cause(self) -> str:
+        """LINK_LOST, TIMED_OUT or REFUSED for a failed GATT step, else ""."""
+        for cause in (LINK_LOST, TIMED_OUT, REFUSED):
+            if f" {cause}: " in f" {self.message}":
+                return cause
+        return ""
+
 
 @dataclass(frozen=True)
 class WriteBackReport:
@@ -84,6 +97,13 @@ class WriteBackReport:
     @property
     def committed(self) -> bool:
         return any(s.name == "commit" and s.ok for s in self.steps)
+
+    @property
+    def link_lost(self) -> bool:
+        """The sequence stopped because the link dropped (the unit's state is then unknown
+        until it is read again)."""
+        failed = self.failed_step
+        return failed is not None and failed.cause == LINK_LOST
 
     @property
     def failed_step(self) -> StepResult | None:
@@ -167,16 +187,17 @@ async def write_calibration(
     ok, _, err = await _attempt(
         lambda: client.write_gatt_char(COMPASS_CALIBRATION.uuid, payload, response=True),
         timeout_s,
+        client,
     )
-    if not step("write", ok, "written (with response)" if ok else f"write refused: {err}", t0):
+    if not step("write", ok, "written (with response)" if ok else f"write {err}", t0):
         return WriteBackReport(tuple(steps), cal)
 
     t0 = time.perf_counter()
     ok, data, err = await _attempt(
-        lambda: client.read_gatt_char(COMPASS_CALIBRATION.uuid), timeout_s
+        lambda: client.read_gatt_char(COMPASS_CALIBRATION.uuid), timeout_s, client
     )
     if not ok or data is None:
-        step("read_back", False, f"read failed: {err}", t0)
+        step("read_back", False, f"read {err}", t0)
         await _discard(client, steps, timeout_s)
         return WriteBackReport(tuple(steps), cal)
     try:
@@ -204,14 +225,17 @@ async def write_calibration(
     ok, _, err = await _attempt(
         lambda: client.write_gatt_char(COMPASS_COMMAND.uuid, bytes(Command.COMMIT), response=True),
         timeout_s,
+        client,
     )
-    if not step("commit", ok, "committed to non-volatile memory" if ok else f"{err}", t0):
+    if not step("commit", ok, "committed to non-volatile memory" if ok else f"commit {err}", t0):
         return WriteBackReport(tuple(steps), cal, read)
 
     t0 = time.perf_counter()
-    ok, data, err = await _attempt(lambda: client.read_gatt_char(COMPASS_STATUS.uuid), timeout_s)
+    ok, data, err = await _attempt(
+        lambda: client.read_gatt_char(COMPASS_STATUS.uuid), timeout_s, client
+    )
     if not ok or data is None:
-        step("status", False, f"status read failed: {err}", t0)
+        step("status", False, f"status read {err}", t0)
         return WriteBackReport(tuple(steps), cal, read)
     try:
         status = Status.from_bytes(bytes(data))
@@ -236,17 +260,28 @@ async def write_calibration(
 
 
 async def _attempt(
-    call: Callable[[], Awaitable[T]], timeout_s: float
+    call: Callable[[], Awaitable[T]], timeout_s: float, client: object = None
 ) -> tuple[bool, T | None, str]:
-    """Run one GATT operation; returns (True, result, "") or (False, None, error text)."""
+    """Run one GATT operation; (True, result, "") or (False, None, why): "link lost: ...",
+    "timed out: ..." or "refused: ..." (the unit answered with an error)."""
     try:
         return True, await asyncio.wait_for(call(), timeout_s), ""
     except TimeoutError:
-        return False, None, f"no answer within {timeout_s:g} s"
+        why = f"{TIMED_OUT}: no answer within {timeout_s:g} s"
     except asyncio.CancelledError:
         raise
     except Exception as exc:  # bleak raises BleakError and friends; report, never raise
-        return False, None, f"{type(exc).__name__}: {exc}"
+        why = f"{REFUSED}: {type(exc).__name__}: {exc}"
+    if getattr(client, "is_connected", True) is False:
+        why = f"{LINK_LOST}: the unit disconnected ({why})"
+    return False, None, why
+
+
+async def discard_calibration(client: GattClient, *, timeout_s: float = 10.0) -> StepResult:
+    """Tell the unit to drop an uncommitted calibration (reload its stored one)."""
+    steps: list[StepResult] = []
+    await _discard(client, steps, timeout_s)
+    return steps[0]
 
 
 async def _discard(client: GattClient, steps: list[StepResult], timeout_s: float) -> None:
@@ -254,6 +289,7 @@ async def _discard(client: GattClient, steps: list[StepResult], timeout_s: float
     ok, _, err = await _attempt(
         lambda: client.write_gatt_char(COMPASS_COMMAND.uuid, bytes(Command.DISCARD), response=True),
         timeout_s,
+        client,
     )
     message = "unit told to reload its stored calibration" if ok else err
     steps.append(StepResult("discard", ok, message, time.perf_counter() - t0))

@@ -17,14 +17,15 @@ from dataclasses import dataclass
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QBrush, QColor
 from PySide6.QtWidgets import (
-    QGridLayout,
-    QGroupBox,
     QHBoxLayout,
     QHeaderView,
     QLabel,
     QPushButton,
+    QScrollArea,
+    QSizePolicy,
     QTableWidget,
     QTableWidgetItem,
+    QTabWidget,
     QVBoxLayout,
     QWidget,
 )
@@ -47,6 +48,8 @@ MODEL_NAMES = {
 }
 #: figure table and verdict updates per second at most (refits come faster at high rates)
 REDRAW_HZ = 2.0
+#: the figure table grows with its rows up to this height, then scrolls
+TABLE_MAX_HEIGHT_PX = 260
 
 STEP_NAMES = {
     "encode": "encode",
@@ -183,6 +186,7 @@ class CalibrationPanel(QWidget):
     sig_write_requested = Signal()
     sig_export_requested = Signal()
     sig_reset_requested = Signal()
+    sig_resolve_requested = Signal(bool)  # True: write again and commit; False: discard
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -213,7 +217,7 @@ class CalibrationPanel(QWidget):
         header.setSectionResizeMode(2, QHeaderView.ResizeMode.Stretch)
         self.table.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.table.setWordWrap(True)
-        self.table.setMinimumHeight(120)
+        self.table.setMinimumHeight(90)
         self.reasons = QLabel("")
         self.reasons.setWordWrap(True)
         self.reasons.setTextFormat(Qt.TextFormat.RichText)
@@ -233,27 +237,59 @@ class CalibrationPanel(QWidget):
         self.steps = QLabel("")
         self.steps.setWordWrap(True)
         self.steps.setTextFormat(Qt.TextFormat.RichText)
+        self.steps.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.unresolved = QLabel("")
+        self.unresolved.setWordWrap(True)
+        self.unresolved.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.unresolved.setStyleSheet("color: #9a6700; font-weight: 600;")
+        self.commit_button = QPushButton("Write again and commit")
+        self.discard_button = QPushButton("Discard")
+        self.commit_button.clicked.connect(lambda: self.sig_resolve_requested.emit(True))
+        self.discard_button.clicked.connect(lambda: self.sig_resolve_requested.emit(False))
+        self.unresolved_box = QWidget()
+        unresolved_layout = QVBoxLayout(self.unresolved_box)
+        unresolved_layout.setContentsMargins(0, 0, 0, 0)
+        unresolved_layout.addWidget(self.unresolved)
+        resolve_buttons = QHBoxLayout()
+        resolve_buttons.addWidget(self.commit_button)
+        resolve_buttons.addWidget(self.discard_button)
+        unresolved_layout.addLayout(resolve_buttons)
+        self.unresolved_box.setVisible(False)
         buttons = QHBoxLayout()
         buttons.addWidget(self.write_button)
         buttons.addWidget(self.export_button)
         buttons.addWidget(self.reset_button)
-        model_box = QGroupBox("Model")
-        QVBoxLayout(model_box).addWidget(self.model)
-        layout = QGridLayout(self)
+        # The verdict, the buttons and the write-back steps come first so they are visible
+        # without scrolling on a 1366x768 screen; the figures, reasons and model are tabs.
+        self.details = QTabWidget()
+        self.details.addTab(self.table, "Figures")
+        why = QScrollArea()
+        why_page = QWidget()
+        why_layout = QVBoxLayout(why_page)
+        why_layout.addWidget(self.reasons)
+        why_layout.addWidget(self.howto)
+        why_layout.addStretch(1)
+        why.setWidget(why_page)
+        why.setWidgetResizable(True)
+        self.details.addTab(why, "Why")
+        model_page = QScrollArea()
+        model_page.setWidget(self.model)
+        model_page.setWidgetResizable(True)
+        self.details.addTab(model_page, "Model")
+        layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
-        for row, item in enumerate(
-            (self.howto, self.verdict, self.ready, self.table, self.reasons, model_box)
-        ):
-            layout.addWidget(item, row, 0)
-        layout.addLayout(buttons, 6, 0)
-        layout.addWidget(self.steps, 7, 0)
-        layout.setRowStretch(8, 1)
+        layout.addWidget(self.verdict)
+        layout.addWidget(self.ready)
+        layout.addLayout(buttons)
+        layout.addWidget(self.steps)
+        layout.addWidget(self.unresolved_box)
+        layout.addWidget(self.details, 1)
         self.write_button.setEnabled(False)
 
     def _fit_table_height(self) -> None:
         height = self.table.horizontalHeader().height() + 2 * self.table.frameWidth()
         height += sum(self.table.rowHeight(r) for r in range(self.table.rowCount()))
-        self.table.setFixedHeight(max(120, height + 2))
+        self.table.setMinimumHeight(min(max(90, height + 2), TABLE_MAX_HEIGHT_PX))
 
     def _set_verdict_style(self, key: str) -> None:
         if key == self._verdict_key:  # a style sheet change re-polishes the widget: not per refit
@@ -337,6 +373,12 @@ class CalibrationPanel(QWidget):
         if new_count:
             self.table.resizeRowsToContents()
             self._fit_table_height()
+
+    def show_unresolved(self, text: str) -> None:
+        """An interrupted write-back: what the unit runs now and the Commit/Discard choice
+        ('' hides it)."""
+        self.unresolved.setText(text)
+        self.unresolved_box.setVisible(bool(text))
 
     def show_writeback(self, report: WriteBackReport | None, *, running: bool = False) -> None:
         if running:

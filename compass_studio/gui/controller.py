@@ -36,6 +36,7 @@ from compass_studio.calibration import (
     QualityReport,
     WriteBackReport,
     calfile,
+    discard_calibration,
     inspect_interference,
     records,
     write_calibration,
@@ -84,6 +85,7 @@ class StudioController(QObject):
     sig_message = Signal(str, str)  # (level "info" | "error", text)
     sig_unit_status = Signal(object)  # protocol Status, after every status read
     sig_writeback_done = Signal(object)  # WriteBackReport
+    sig_writeback_unresolved = Signal(object)  # Status | None, after a reconnect
     sig_calibration_reset = Signal()  # samples and fits forgotten (views clear)
     sig_site_changed = Signal(object)  # ExpectedField | None
 
@@ -107,6 +109,9 @@ class StudioController(QObject):
         self.feed = RawFeed()
         self.interference: InterferenceReport | None = None
         self.last_writeback: WriteBackReport | None = None
+        #: the report whose write-back the link cut short (offered again after a reconnect)
+        self.interrupted_writeback: QualityReport | None = None
+        self._offered_writeback = False
         #: the operations running now (a count each: concurrent commands never clear each other)
         self.busy_ops = BusyTracker()
         self._interference_task: asyncio.Future[InterferenceReport] | None = None
@@ -386,6 +391,8 @@ class StudioController(QObject):
                 log.debug("status read failed: %s", exc)
             else:
                 self.status_read_s.append(time.perf_counter() - start_s)
+                if self.interrupted_writeback is not None:
+                    await self._offer_interrupted_writeback()
             self.sig_state_changed.emit(self.state_text())
 
     async def start(self, config: StreamConfig) -> None:
@@ -430,9 +437,13 @@ class StudioController(QObject):
                 "hints in the calibration panel)"
             )
             return None
-        if self.session is None or not self.connected:
+        return await self._write_back(report)
+
+    async def _write_back(self, report: QualityReport) -> WriteBackReport | None:
+        if self.session is None or not self.connected or report.fit is None:
             self._error("connect to a unit first: the calibration is written over BLE")
             return None
+        self.interrupted_writeback = None
         self._busy_enter(Busy.WRITING)
         try:
             wb = await write_calibration(self.session.client, report.fit.to_protocol)
@@ -449,12 +460,47 @@ class StudioController(QObject):
             self._error(
                 f"write-back failed at step {failed.name if failed else '?'}: "
                 f"{failed.message if failed else wb.summary()}"
+                + (
+                    "; the unit drops an uncommitted calibration when the link drops: "
+                    "on reconnect you can write it again or discard it"
+                    if wb.link_lost
+                    else ""
+                )
             )
+            if wb.link_lost:
+                self.interrupted_writeback = report
         with contextlib.suppress(*_LINK_ERRORS):
             await self.read_status()
             await self.read_unit_calibration()
         await self._store_record(report, written=wb.ok)
         return wb
+
+    async def _offer_interrupted_writeback(self) -> None:
+        """After a reconnect: read what the unit runs now and offer Commit or Discard."""
+        if self.interrupted_writeback is None or self._offered_writeback:
+            return
+        self._offered_writeback = True
+        status = await self.read_status()
+        await self.read_unit_calibration()
+        self.sig_writeback_unresolved.emit(status)
+
+    async def resolve_interrupted_writeback(self, *, commit: bool) -> None:
+        """Commit: write the interrupted calibration again (write, read back, compare,
+        commit). Discard: tell the unit to drop anything uncommitted and forget it."""
+        report, self.interrupted_writeback = self.interrupted_writeback, None
+        self._offered_writeback = False
+        if report is None or self.session is None or not self.connected:
+            return
+        if commit:
+            await self._write_back(report)
+            return
+        step = await discard_calibration(self.session.client)
+        await self.read_status()
+        await self.read_unit_calibration()
+        if step.ok:
+            self._info("interrupted write-back discarded: the unit runs its stored calibration")
+        else:
+            self._error(f"discard failed: {step.message}")
 
     async def _store_record(self, report: QualityReport, *, written: bool) -> None:
         status = self.unit_status

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+import weakref
 
 import numpy as np
 import pyqtgraph as pg
@@ -39,7 +40,7 @@ class SquareRange:
     they leave it or fill less than a third of it (no auto-range per redraw)."""
 
     def __init__(self, plot: pg.PlotItem) -> None:
-        self.plot = plot
+        self._view_box = weakref.ref(plot.getViewBox())  # the view owns its plots, not we
         self.keeper = RangeKeeper(self._set, min_span=10.0)
         self._centre = (0.0, 0.0)
         self._shown_centre = (0.0, 0.0)
@@ -66,7 +67,9 @@ class SquareRange:
     def _set(self, lo: float, hi: float) -> None:
         self._shown_centre = self._centre
         c_x, c_y = self._centre
-        self.plot.setRange(xRange=(c_x + lo, c_x + hi), yRange=(c_y + lo, c_y + hi), padding=0)
+        view_box = self._view_box()
+        if view_box is not None:
+            view_box.setRange(xRange=(c_x + lo, c_x + hi), yRange=(c_y + lo, c_y + hi), padding=0)
 
     def reset(self) -> None:
         self.keeper.reset()

@@ -20,6 +20,7 @@ from PySide6.QtWidgets import (
     QFileDialog,
     QGroupBox,
     QMainWindow,
+    QMessageBox,
     QScrollArea,
     QSplitter,
     QTabWidget,
@@ -47,7 +48,7 @@ from compass_studio.gui.status_bar import StudioStatusBar
 from compass_studio.gui.stream_controls import StreamControls
 from compass_studio.link_health import link_health
 from compass_studio.session import StreamConfig
-from protocol import Status
+from protocol import Status, StatusFlags
 
 if TYPE_CHECKING:
     from compass_studio.gui.ellipsoid3d_view import Ellipsoid3DView
@@ -156,6 +157,7 @@ class MainWindow(QMainWindow):
         self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()
         self.ticks = 0
+        self.disconnect_question: QMessageBox | None = None
 
     # ------------------------------------------------------------------ wiring
 
@@ -164,7 +166,7 @@ class MainWindow(QMainWindow):
         d = self.device_panel
         d.sig_scan_requested.connect(lambda: c.spawn(c.scan(), "scan"))
         d.sig_connect_requested.connect(lambda a: c.spawn(c.connect_unit(a), "connect"))
-        d.sig_disconnect_requested.connect(lambda: c.spawn(c.disconnect_unit(), "disconnect"))
+        d.sig_disconnect_requested.connect(self._on_disconnect_requested)
         d.sig_scenario_changed.connect(lambda s: c.spawn(c.set_scenario(s), "change motion"))
         s = self.stream_controls
         s.sig_start_requested.connect(self._on_start_requested)
@@ -182,6 +184,8 @@ class MainWindow(QMainWindow):
         c.sig_message.connect(self._on_message)
         c.sig_unit_status.connect(self._on_unit_status)
         c.sig_writeback_done.connect(self._on_writeback_done)
+        c.sig_writeback_unresolved.connect(self._on_writeback_unresolved)
+        p.sig_resolve_requested.connect(self._on_resolve_requested)
         c.sig_calibration_reset.connect(self._on_calibration_reset)
         c.sig_site_changed.connect(self.site_panel.show_expected)
 
@@ -222,6 +226,53 @@ class MainWindow(QMainWindow):
 
     def _on_writeback_done(self, report: WriteBackReport) -> None:
         self.calibration_panel.show_writeback(report)
+        self.calibration_panel.show_unresolved("")
+
+    def _on_writeback_unresolved(self, status: Status | None) -> None:
+        running = "unknown (the status read failed)"
+        if status is not None:
+            pending = bool(status.flags & StatusFlags.CALIBRATION_UNCOMMITTED)
+            running = f"{status.calibration_state.name.lower().replace('_', ' ')}" + (
+                ", with an uncommitted calibration" if pending else ", nothing uncommitted"
+            )
+        self.calibration_panel.show_unresolved(
+            "The last write-back was cut short by the link. The unit now runs: "
+            f"{running}. Write the calibration again and commit it, or discard it?"
+        )
+
+    def _on_resolve_requested(self, commit: bool) -> None:
+        self.calibration_panel.show_unresolved("")
+        c = self.controller
+        if commit:
+            self.calibration_panel.show_writeback(None, running=True)
+        c.spawn(c.resolve_interrupted_writeback(commit=commit), "resolve the write-back")
+
+    def _on_disconnect_answered(self, result: int) -> None:
+        if result == QMessageBox.StandardButton.Yes:
+            self.controller.spawn(self.controller.disconnect_unit(), "disconnect")
+
+    def _on_disconnect_requested(self) -> None:
+        c = self.controller
+        if not c.busy_ops.is_running(Busy.WRITING):
+            c.spawn(c.disconnect_unit(), "disconnect")
+            return
+        box = QMessageBox(
+            QMessageBox.Icon.Warning,
+            "Write-back in progress",
+            "A calibration is being written to the unit. Disconnecting now leaves the write "
+            "unfinished (the unit then drops the uncommitted calibration). Disconnect anyway?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+            self,
+        )
+        box.setDefaultButton(QMessageBox.StandardButton.No)
+        box.finished.connect(
+            lambda result: (
+                result == QMessageBox.StandardButton.Yes
+                and c.spawn(c.disconnect_unit(), "disconnect")
+            )
+        )
+        self.disconnect_question = box
+        box.open()  # not exec(): the loop (BLE, the write itself) keeps running
 
     def _on_export_requested(self) -> None:
         path, _ = QFileDialog.getSaveFileName(
