@@ -65,6 +65,7 @@ def run(
         await window.start_up()
         await closed.wait()
         await window.controller.close()
+        await _delete(window)
         return 0
 
     try:
@@ -91,8 +92,16 @@ async def _soak(opts: Any, soak: SoakOptions, *, json_out: bool) -> int:
     finally:
         await window.controller.close()
         window.close()
+        await _delete(window)
     if json_out:
         sys.stdout.write(json.dumps(result, separators=(",", ":")) + "\n")
     else:
         sys.stdout.write("".join(f"{key}: {value}\n" for key, value in result.items()))
     return 0
+
+
+async def _delete(window: Any) -> None:
+    """Delete the window's Qt objects now, on the loop: left to Python's garbage collector, a
+    window is destroyed at a random moment after its plot items' wrappers are gone."""
+    window.deleteLater()
+    await asyncio.sleep(0.05)

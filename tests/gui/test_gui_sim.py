@@ -8,11 +8,12 @@ calibration is still on the unit after switching its motion to magnet-approach.
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
 from pathlib import Path
 
 import pytest
-from PySide6.QtWidgets import QFileDialog
+from PySide6.QtWidgets import QApplication, QFileDialog
 from pytestqt.qtbot import QtBot
 
 from compass_studio.calibration import RecordStore, calfile
@@ -27,8 +28,8 @@ pytest.importorskip("firmware_sim.unit")
 
 
 def _window(qtbot: QtBot, options: GuiOptions) -> MainWindow:
+    QApplication.instance().setQuitOnLastWindowClosed(False)  # the studio's own setting
     window = MainWindow(options, allow_gl=False)
-    qtbot.addWidget(window)
     window.resize(1600, 980)
     window.show()
     return window
@@ -37,6 +38,12 @@ def _window(qtbot: QtBot, options: GuiOptions) -> MainWindow:
 async def _close(window: MainWindow) -> None:
     await window.controller.close()
     window.close()
+    # delete the window's C++ objects now, while the test still holds their Python wrappers:
+    # deleted later, after the wrappers were collected, Qt calls pyqtgraph overrides on fresh
+    # wrappers whose __init__ never ran
+    window.deleteLater()
+    await asyncio.sleep(0.2)
+    gc.collect()  # now, not at a random allocation in the next test
 
 
 async def test_scan_connect_stream_calibrate_write(
