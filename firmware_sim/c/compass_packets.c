@@ -1,10 +1,13 @@
 /*
- * compass_packets.c - byte packing of the compass GATT streams (protocol/PROTOCOL.md) and the
- * CRC-16/CCITT-FALSE. Pure functions, little-endian, no state; callable from any context.
+ * compass_packets.c - byte packing of the compass GATT streams (protocol/PROTOCOL.md), the
+ * CRC-16/CCITT-FALSE and the heading FIFO (docs/algorithm.md §8). The packers are pure,
+ * little-endian and callable from any context; the FIFO works on the caller's compass_fifo_t.
  */
-#include "compass.h"
+#include "compass_packets.h"
 
 #ifdef USE_COMPASS
+
+#include <string.h>
 
 static void put_u16(uint8_t *out, uint16_t v)
 {
@@ -35,6 +38,32 @@ void compass_pack_heading_packet(const uint16_t decideg[COMPASS_FIFO_LEN], uint3
         }
         put_u16(&out[2u * i], (uint16_t)(heading | (uint16_t)(nibble << 12)));
     }
+}
+
+void compass_fifo_init(compass_fifo_t *f)
+{
+    memset(f, 0, sizeof(*f));
+}
+
+int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
+                        uint8_t packet[COMPASS_HEADING_PACKET_LEN])
+{
+    if (f->n == 0u) {
+        f->first_counter = counter;
+    }
+    f->decideg[f->n++] = decideg;
+    if (f->n < COMPASS_FIFO_LEN) {
+        return 0;
+    }
+    compass_pack_heading_packet(f->decideg, f->first_counter, packet);
+    f->n = 0;
+    return 1;
+}
+
+uint16_t compass_heading_decideg(float heading_deg)
+{
+    uint16_t decideg = (uint16_t)(heading_deg * 10.0f + 0.5f);
+    return decideg >= 3600u ? 0u : decideg;
 }
 
 /* The records after a header_len-byte header (the caller writes the header): n records of

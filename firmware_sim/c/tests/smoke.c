@@ -8,7 +8,7 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "compass.h"
+#include "compass_test.h"
 
 static int failures = 0;
 

@@ -1,0 +1,133 @@
+/*
+ * compass_buffer.c - the orientation-indexed measurement buffer (docs/algorithm.md §3): cell
+ * index, insert with wrap-safe oldest-first eviction, direction coverage. Works on the
+ * caller-owned compass_buffer_t only.
+ */
+#include "compass_buffer.h"
+
+#ifdef USE_COMPASS
+
+#include <string.h>
+
+#include "compass_math.h"
+
+compass_status_t compass_cell_index(const int16_t accel[3], uint8_t ijk[3])
+{
+    float norm;
+    unsigned axis;
+    if (accel == NULL || ijk == NULL) {
+        return COMPASS_ERR_NULL;
+    }
+    norm = compass_norm3_counts(accel);
+    if (!(norm >= COMPASS_MIN_ACCEL_COUNTS)) {
+        return COMPASS_ERR_RANGE;
+    }
+    for (axis = 0; axis < 3u; axis++) {
+        /* angle of the axis to the horizontal, -90..90 degrees (docs/algorithm.md §3.1) */
+        float angle_deg = asinf(compass_clamp((float)accel[axis] / norm, -1.0f, 1.0f)) *
+                          COMPASS_DEG_PER_RAD;
+        int idx = (int)floorf((angle_deg + 90.0f) * (float)COMPASS_CELLS_PER_AXIS / 180.0f);
+        if (idx < 0) {
+            idx = 0;
+        }
+        if (idx > COMPASS_CELLS_PER_AXIS - 1) {
+            idx = COMPASS_CELLS_PER_AXIS - 1;
+        }
+        ijk[axis] = (uint8_t)idx;
+    }
+    return COMPASS_OK;
+}
+
+void compass_buffer_init(compass_buffer_t *buf)
+{
+    size_t i;
+    int32_t *ts = &buf->ts[0][0][0];
+    for (i = 0; i < COMPASS_CELL_COUNT; i++) {
+        ts[i] = COMPASS_TIMESTAMP_EMPTY;
+    }
+    memset(buf->b, 0, sizeof(buf->b));
+    buf->count = 0;
+}
+
+uint16_t compass_buffer_count(const compass_buffer_t *buf)
+{
+    return buf->count;
+}
+
+/* Age of a 31-bit timestamp relative to now, wrap-safe (docs/algorithm.md §3.2). */
+static uint32_t ts_age(uint32_t now31, int32_t ts)
+{
+    return (now31 - (uint32_t)ts) & COMPASS_TIMESTAMP_MASK;
+}
+
+static void evict_oldest(compass_buffer_t *buf, uint32_t now31)
+{
+    size_t i, oldest = COMPASS_CELL_COUNT;
+    uint32_t oldest_age = 0;
+    int32_t *ts = &buf->ts[0][0][0];
+    for (i = 0; i < COMPASS_CELL_COUNT; i++) {
+        if (ts[i] >= 0) {
+            uint32_t age = ts_age(now31, ts[i]);
+            if (oldest == COMPASS_CELL_COUNT || age > oldest_age) {
+                oldest = i;
+                oldest_age = age;
+            }
+        }
+    }
+    if (oldest < COMPASS_CELL_COUNT) {
+        ts[oldest] = COMPASS_TIMESTAMP_EMPTY;
+        buf->count--;
+    }
+}
+
+int compass_buffer_insert(compass_buffer_t *buf, const uint8_t ijk[3], const int16_t b[3],
+                          uint32_t timestamp)
+{
+    uint32_t now31 = timestamp & COMPASS_TIMESTAMP_MASK;
+    int32_t *cell_ts = &buf->ts[ijk[0]][ijk[1]][ijk[2]];
+    int new_cell = *cell_ts < 0;
+    if (new_cell && buf->count >= COMPASS_BUFFER_CAP) {
+        evict_oldest(buf, now31);
+    }
+    buf->b[0][ijk[0]][ijk[1]][ijk[2]] = b[0];
+    buf->b[1][ijk[0]][ijk[1]][ijk[2]] = b[1];
+    buf->b[2][ijk[0]][ijk[1]][ijk[2]] = b[2];
+    *cell_ts = (int32_t)now31;
+    if (new_cell) {
+        buf->count++;
+    }
+    return new_cell;
+}
+
+/* Direction bits of one cell index: bit `shift` for the lowest COMPASS_FIT_DIRECTION_BINS
+ * indices (axis down), `shift + 1` for the highest ones (axis up). */
+static uint8_t edge_bits(unsigned idx, unsigned shift)
+{
+    if (idx < COMPASS_FIT_DIRECTION_BINS) {
+        return (uint8_t)(1u << shift);
+    }
+    return idx >= COMPASS_CELLS_PER_AXIS - COMPASS_FIT_DIRECTION_BINS ? (uint8_t)(2u << shift) : 0u;
+}
+
+uint8_t compass_buffer_directions(const compass_buffer_t *buf)
+{
+    uint8_t mask = 0;
+    unsigned i, j, k;
+    for (i = 0; i < COMPASS_CELLS_PER_AXIS; i++) {
+        for (j = 0; j < COMPASS_CELLS_PER_AXIS; j++) {
+            for (k = 0; k < COMPASS_CELLS_PER_AXIS; k++) {
+                if (buf->ts[i][j][k] < 0) {
+                    continue;
+                }
+                mask |= edge_bits(i, 0u);
+                mask |= edge_bits(j, 2u);
+                mask |= edge_bits(k, 4u);
+            }
+        }
+    }
+    return mask;
+}
+
+#else  /* !USE_COMPASS */
+typedef int compass_buffer_is_empty_without_use_compass;
+#endif /* USE_COMPASS */
