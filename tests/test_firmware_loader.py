@@ -198,9 +198,10 @@ def test_fifo_packets_from_the_running_compass() -> None:
 
 
 def _header_defines() -> dict[str, str]:
-    header = Path(native.__file__).with_name("c") / "compass.h"
+    """Every #define of the module's headers (compass.h and the per-module headers it includes)."""
+    headers = sorted((Path(native.__file__).with_name("c")).glob("compass*.h"))
     defines = {}
-    for line in header.read_text().splitlines():
+    for line in "\n".join(h.read_text() for h in headers).splitlines():
         m = re.match(r"#define (COMPASS_\w+) +([^/]+?)\s*(?:/\*.*)?$", line)
         if m:
             defines[m.group(1)] = m.group(2)

@@ -147,7 +147,8 @@ def test_emulator_tables_agree_with_the_firmware_header() -> None:
     import firmware_sim
     from firmware_sim.native import ALL_DIRECTIONS_MASK, FIT_MIN_SAMPLES
 
-    header = (Path(firmware_sim.__file__).parent / "c" / "compass.h").read_text()
+    headers = sorted((Path(firmware_sim.__file__).parent / "c").glob("compass*.h"))
+    header = "\n".join(h.read_text() for h in headers)
     defines = {
         m.group(1): int(m.group(2), 0)
         for m in re.finditer(r"#define (COMPASS_\w+)\s+(0x[0-9A-Fa-f]+|\d+)u?\b", header)
