@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Firmware C checks for the compass module (run from the repo root by scripts/test.sh):
-#  (1) native gcc build of every firmware_sim/c/*.c with USE_COMPASS, warnings as errors;
+#  (1) native gcc build of every firmware_sim/c/*.c with USE_COMPASS, warnings as errors (the
+#      package build, setup.py, compiles the same firmware_sim/c/*.c);
 #  (2) a build WITHOUT USE_COMPASS that compiles and contains no compass_ symbol;
 #  (3) the C smoke program (tests/smoke.c) under AddressSanitizer + UBSan;
 #  (4) the Cortex-M4F build (arm-none-eabi-gcc), its .text/.data/.bss sizes, and no software
@@ -21,6 +22,15 @@ echo "-- (1) host build with USE_COMPASS: ${SOURCES[*]}"
 for src in "${SOURCES[@]}"; do
     "$CC" "${HOST_FLAGS[@]}" -DUSE_COMPASS -c "$src" -o "$tmp/${src%.c}.o"
 done
+
+for header in *.h; do # every header compiles on its own (includes what it uses)
+    printf '#include "%s"\n' "$header" | "$CC" "${HOST_FLAGS[@]}" -DUSE_COMPASS -I. -x c -fsyntax-only -
+done
+if grep -q 'compass_test.h\|compass_math.h' compass.h; then
+    echo "FAIL: compass.h includes the test hooks or the internal maths header" >&2
+    exit 1
+fi
+echo "   every header compiles on its own; compass.h leaves out compass_test.h, compass_math.h"
 
 echo "-- (2) host build without USE_COMPASS"
 for src in "${SOURCES[@]}"; do
@@ -57,12 +67,16 @@ for src in "${SOURCES[@]}"; do
     arm_objs+=("$tmp/arm_${src%.c}.o")
 done
 (cd "$tmp" && arm-none-eabi-size -t "${arm_objs[@]##*/}")
+test_text=$(arm-none-eabi-size -A "$tmp/arm_compass_test.o" | awk '$1 == ".text" { print $2 }')
+echo "   of which compass_test.o (ABI probes, test hooks; unused on a device): $test_text bytes"
 printf '#include "compass.h"\ncompass_state_t compass_size_probe;\n' >"$tmp/state.c"
 "$ARM_CC" "${ARM_FLAGS[@]}" -DUSE_COMPASS -I. -c "$tmp/state.c" -o "$tmp/state.o"
 state_bytes=$(arm-none-eabi-size -A "$tmp/state.o" | awk '$1 == ".bss" || $1 == "COMMON" { s += $2 } END { print s + 0 }')
 echo "   caller-owned compass_state_t (RAM, one per compass): $state_bytes bytes"
-undefined=$(for obj in "${arm_objs[@]}"; do arm-none-eabi-nm -u "$obj"; done | awk '{ print $NF }' | sort -u)
-echo "   undefined symbols: $(echo "$undefined" | tr '\n' ' ')"
+defined=$(for obj in "${arm_objs[@]}"; do arm-none-eabi-nm --defined-only "$obj"; done | awk '{ print $NF }' | sort -u)
+undefined=$(for obj in "${arm_objs[@]}"; do arm-none-eabi-nm -u "$obj"; done | awk '{ print $NF }' | sort -u |
+    comm -23 - <(echo "$defined"))
+echo "   external symbols the module needs: $(echo "$undefined" | tr '\n' ' ')"
 if grep -q '^__aeabi_d' <<<"$undefined"; then
     echo "FAIL: the ARM objects use software double precision:" >&2
     grep '^__aeabi_d' <<<"$undefined" >&2

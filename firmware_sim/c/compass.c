@@ -441,7 +441,8 @@ static uint8_t sample_status(const compass_state_t *s, const sample_t *m, float 
 static void step_heading(compass_state_t *s, sample_t *m, compass_output_t *out)
 {
     const float k = 1.0f / COMPASS_MAG_UT_PER_COUNT;
-    float hard_iron_ut[3], f[3], level[3], bh;
+    float hard_iron_ut[3], f[3];
+    compass_heading_t h;
     unsigned i;
     int runtime = compass_runtime_fit_get(&s->fit, hard_iron_ut);
     out->calibrated = (uint8_t)(s->stored.on || runtime);
@@ -451,23 +452,22 @@ static void step_heading(compass_state_t *s, sample_t *m, compass_output_t *out)
         }
         f[i] = m->bc[i] * COMPASS_MAG_UT_PER_COUNT;
     }
-    compass_heading_level(f, out->roll_deg, out->pitch_deg, level);
-    bh = sqrtf(level[0] * level[0] + level[1] * level[1]);
+    compass_heading(f, out->roll_deg, out->pitch_deg, &h);
     out->field_ut = sqrtf(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
     out->fit_error_pct = s->fit.fit_error_pct;
-    out->sample_status = sample_status(s, m, bh);
+    out->sample_status = sample_status(s, m, h.horizontal_ut);
     if (out->sample_status != COMPASS_SAMPLE_OK) {
         return;
     }
     s->last_field_ut = out->field_ut;
-    s->last_dip_deg = compass_heading_dip_deg(level);
+    s->last_dip_deg = h.dip_deg;
     if (!out->calibrated) {
         out->sample_status = COMPASS_SAMPLE_NOT_CALIBRATED;
         return;
     }
     out->heading_valid = 1;
-    out->heading_deg = compass_heading_deg(level);
-    out->heading_decideg = compass_heading_decideg(out->heading_deg);
+    out->heading_deg = h.heading_deg;
+    out->heading_decideg = compass_heading_decideg(h.heading_deg);
 }
 
 /* Step 5: the FIFO; a packet every 8th sample (docs/algorithm.md §8). */

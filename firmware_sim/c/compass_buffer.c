@@ -49,11 +49,6 @@ void compass_buffer_init(compass_buffer_t *buf)
     buf->count = 0;
 }
 
-uint16_t compass_buffer_count(const compass_buffer_t *buf)
-{
-    return buf->count;
-}
-
 /* Age of a 31-bit timestamp relative to now, wrap-safe (docs/algorithm.md §3.2). */
 static uint32_t ts_age(uint32_t now31, int32_t ts)
 {

@@ -40,7 +40,10 @@ void compass_buffer_init(compass_buffer_t *buf);
 int compass_buffer_insert(compass_buffer_t *buf, const uint8_t ijk[3], const int16_t b[3],
                           uint32_t timestamp);
 /* Cells in use. */
-uint16_t compass_buffer_count(const compass_buffer_t *buf);
+static inline uint16_t compass_buffer_count(const compass_buffer_t *buf)
+{
+    return buf->count;
+}
 /* Axis directions the occupied cells cover: bit 2a = axis a down, 2a+1 = axis a up. */
 uint8_t compass_buffer_directions(const compass_buffer_t *buf);
 /* Buffer cell (i, j, k) of an accelerometer vector (docs/algorithm.md §3.1); COMPASS_ERR_RANGE

@@ -37,16 +37,6 @@ void compass_biquad_init(compass_biquad_state_t *st, float x)
     st->x1 = st->x2 = st->y1 = st->y2 = x;
 }
 
-float compass_biquad_process(const compass_biquad_t *c, compass_biquad_state_t *st, float x)
-{
-    float y = c->b0 * x + c->b1 * st->x1 + c->b2 * st->x2 + c->a1 * st->y1 + c->a2 * st->y2;
-    st->x2 = st->x1;
-    st->x1 = x;
-    st->y2 = st->y1;
-    st->y1 = y;
-    return y;
-}
-
 float compass_biquad_process_angle(const compass_biquad_t *c, compass_biquad_state_t *st,
                                    float angle_deg)
 {

@@ -37,8 +37,17 @@ compass_status_t compass_butterworth(float rate_hz, float cutoff_hz, compass_biq
 /* State init: the filter's steady state for a constant input x (no start-up transient). */
 void compass_biquad_init(compass_biquad_state_t *st, float x);
 
-/* Process one sample x; returns y[k]. */
-float compass_biquad_process(const compass_biquad_t *c, compass_biquad_state_t *st, float x);
+/* Process one sample x; returns y[k]. Inline: it runs several times a sample. */
+static inline float compass_biquad_process(const compass_biquad_t *c, compass_biquad_state_t *st,
+                                           float x)
+{
+    float y = c->b0 * x + c->b1 * st->x1 + c->b2 * st->x2 + c->a1 * st->y1 + c->a2 * st->y2;
+    st->x2 = st->x1;
+    st->x1 = x;
+    st->y2 = st->y1;
+    st->y1 = y;
+    return y;
+}
 
 /* Process one angle in degrees that wraps at +-180: filters the unwrapped angle and keeps the
  * state near 0; returns the filtered angle in [-180, 180). */

@@ -82,43 +82,43 @@ typedef struct {
 } samples_t;
 
 /* Slot i minus mean[], times scale, in d[]; 0 if the slot is empty. A scale of 1 is exact. */
-static int slot_delta(const samples_t *p, size_t i, const float mean[3], float scale, float d[3])
+static int slot_delta(samples_t p, size_t i, const float mean[3], float scale, float d[3])
 {
-    const int16_t *v = &p->b[i * p->sample_stride];
-    if (p->ts != NULL && p->ts[i] < 0) {
+    const int16_t *v = &p.b[i * p.sample_stride];
+    if (p.ts != NULL && p.ts[i] < 0) {
         return 0;
     }
     d[0] = ((float)v[0] - mean[0]) * scale;
-    d[1] = ((float)v[p->comp_stride] - mean[1]) * scale;
-    d[2] = ((float)v[2u * p->comp_stride] - mean[2]) * scale;
+    d[1] = ((float)v[p.comp_stride] - mean[1]) * scale;
+    d[2] = ((float)v[2u * p.comp_stride] - mean[2]) * scale;
     return 1;
 }
 
 /* Number of samples and their sums (exact: at most COMPASS_FIT_MAX_SAMPLES int16 values). */
-static uint32_t sample_sums(const samples_t *p, int32_t sum[3])
+static uint32_t sample_sums(samples_t p, int32_t sum[3])
 {
     size_t i;
     uint32_t n = 0;
     sum[0] = sum[1] = sum[2] = 0;
-    for (i = 0; i < p->n_slots; i++) {
-        const int16_t *v = &p->b[i * p->sample_stride];
-        if (p->ts != NULL && p->ts[i] < 0) {
+    for (i = 0; i < p.n_slots; i++) {
+        const int16_t *v = &p.b[i * p.sample_stride];
+        if (p.ts != NULL && p.ts[i] < 0) {
             continue;
         }
         sum[0] += v[0];
-        sum[1] += v[p->comp_stride];
-        sum[2] += v[2u * p->comp_stride];
+        sum[1] += v[p.comp_stride];
+        sum[2] += v[2u * p.comp_stride];
         n++;
     }
     return n;
 }
 
 /* RMS distance of the samples from mean (counts). */
-static float rms_spread(const samples_t *p, const float mean[3], float inv_n)
+static float rms_spread(samples_t p, const float mean[3], float inv_n)
 {
     size_t i;
     float s2 = 0.0f;
-    for (i = 0; i < p->n_slots; i++) {
+    for (i = 0; i < p.n_slots; i++) {
         float d[3];
         if (slot_delta(p, i, mean, 1.0f, d)) {
             s2 += d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
@@ -129,14 +129,14 @@ static float rms_spread(const samples_t *p, const float mean[3], float inv_n)
 
 /* Moments of d = (b - mean) / s (docs/algorithm.md §4.4): scatter S = mean(d d^T) as (xx, yy,
  * zz, xy, xz, yz), rhs = mean(d |d|^2); returns c = mean |d|^2. */
-static float moments(const samples_t *p, const float mean[3], float inv_s, float inv_n,
+static float moments(samples_t p, const float mean[3], float inv_s, float inv_n,
                      float scat[6], float rhs[3])
 {
     size_t i;
     float c = 0.0f;
     memset(scat, 0, 6u * sizeof(float));
     rhs[0] = rhs[1] = rhs[2] = 0.0f;
-    for (i = 0; i < p->n_slots; i++) {
+    for (i = 0; i < p.n_slots; i++) {
         float d[3], dx, dy, dz, d2;
         if (!slot_delta(p, i, mean, inv_s, d)) {
             continue;
@@ -166,12 +166,12 @@ static float moments(const samples_t *p, const float mean[3], float inv_s, float
 }
 
 /* Sum of the squared algebraic residuals |d|^2 - 2 d.w - c of the model. */
-static float residual_energy(const samples_t *p, const float mean[3], float inv_s,
+static float residual_energy(samples_t p, const float mean[3], float inv_s,
                              const float w[3], float c)
 {
     size_t i;
     float e = 0.0f;
-    for (i = 0; i < p->n_slots; i++) {
+    for (i = 0; i < p.n_slots; i++) {
         float d[3], r;
         if (slot_delta(p, i, mean, inv_s, d)) {
             r = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] -
@@ -206,7 +206,7 @@ static uint8_t solved_status(const compass_fit_result_t *res, float c, float r2)
  * V = m + s w, B = s sqrt(c + |w|^2); fit error 100 sqrt(E / N) / (2 B^2) on the algebraic
  * residuals (NXP's definition), in the scaled units.
  */
-static void fit_core(const samples_t *p, compass_fit_result_t *res)
+static void fit_core(samples_t p, compass_fit_result_t *res)
 {
     int32_t sum[3];
     uint32_t n;
@@ -267,7 +267,7 @@ compass_status_t compass_fit_hard_iron(const int16_t *mag, size_t n, compass_fit
     p.sample_stride = 3u;
     p.ts = NULL;
     p.n_slots = n;
-    fit_core(&p, res);
+    fit_core(p, res);
     return COMPASS_OK;
 }
 
@@ -300,16 +300,6 @@ void compass_runtime_fit_restart(compass_runtime_fit_t *rf)
 {
     rf->samples_since_attempt = 0;
     rf->last_status = COMPASS_FIT_NOT_RUN;
-}
-
-int compass_runtime_fit_get(const compass_runtime_fit_t *rf, float hard_iron_ut[3])
-{
-    if (rf->have_fit) {
-        hard_iron_ut[0] = rf->hard_iron_ut[0];
-        hard_iron_ut[1] = rf->hard_iron_ut[1];
-        hard_iron_ut[2] = rf->hard_iron_ut[2];
-    }
-    return rf->have_fit;
 }
 
 static unsigned popcount6(uint8_t mask)
@@ -349,7 +339,7 @@ static void attempt(compass_runtime_fit_t *rf, const compass_buffer_t *buf, int 
     p.sample_stride = 1u;
     p.ts = &buf->ts[0][0][0];
     p.n_slots = COMPASS_CELL_COUNT;
-    fit_core(&p, &res);
+    fit_core(p, &res);
     if (res.status == COMPASS_FIT_OK &&
         popcount6(compass_buffer_directions(buf)) < COMPASS_FIT_MIN_DIRECTIONS) {
         res.status = COMPASS_FIT_CLUSTERED; /* a partial cap fits well with its centre off */

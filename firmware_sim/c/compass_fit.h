@@ -96,7 +96,15 @@ void compass_runtime_fit_restart(compass_runtime_fit_t *rf);
 void compass_runtime_fit_update(compass_runtime_fit_t *rf, const compass_buffer_t *buf,
                                 int new_cell, int enabled);
 /* 1 when an accepted fit is in use; then hard_iron_ut gets its hard iron (uT). */
-int compass_runtime_fit_get(const compass_runtime_fit_t *rf, float hard_iron_ut[3]);
+static inline int compass_runtime_fit_get(const compass_runtime_fit_t *rf, float hard_iron_ut[3])
+{
+    if (rf->have_fit) {
+        hard_iron_ut[0] = rf->hard_iron_ut[0];
+        hard_iron_ut[1] = rf->hard_iron_ut[1];
+        hard_iron_ut[2] = rf->hard_iron_ut[2];
+    }
+    return rf->have_fit;
+}
 
 #ifdef __cplusplus
 }

@@ -60,12 +60,6 @@ int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
     return 1;
 }
 
-uint16_t compass_heading_decideg(float heading_deg)
-{
-    uint16_t decideg = (uint16_t)(heading_deg * 10.0f + 0.5f);
-    return decideg >= 3600u ? 0u : decideg;
-}
-
 /* The records after a header_len-byte header (the caller writes the header): n records of
  * record_len bytes, each little-endian i16 values. Returns the frame length, 0 if it does not fit
  * out_len (or n is 0 or absurd). */

@@ -37,7 +37,11 @@ void compass_fifo_init(compass_fifo_t *f);
 int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
                         uint8_t packet[COMPASS_HEADING_PACKET_LEN]);
 /* A heading in [0, 360) degrees to 0.1 degree, rounded, 0..3599. */
-uint16_t compass_heading_decideg(float heading_deg);
+static inline uint16_t compass_heading_decideg(float heading_deg)
+{
+    uint16_t decideg = (uint16_t)(heading_deg * 10.0f + 0.5f);
+    return decideg >= 3600u ? 0u : decideg;
+}
 
 /* compass_data: 8 headings in 0.1 degree (values > 3599 other than 0xFFF are sent as 0xFFF). */
 void compass_pack_heading_packet(const uint16_t decideg[COMPASS_FIFO_LEN], uint32_t first_counter,

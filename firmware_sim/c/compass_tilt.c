@@ -140,17 +140,6 @@ void compass_tilt_update(compass_tilt_t *t, const float a_hat[3], float a_norm_g
     t->pitch_deg = pitch_deg;
 }
 
-void compass_tilt_get(const compass_tilt_t *t, float *roll_deg, float *pitch_deg)
-{
-    *roll_deg = t->roll_deg;
-    *pitch_deg = t->pitch_deg;
-}
-
-int compass_tilt_ready(const compass_tilt_t *t)
-{
-    return t->primed;
-}
-
 #else  /* !USE_COMPASS */
 typedef int compass_tilt_is_empty_without_use_compass;
 #endif /* USE_COMPASS */

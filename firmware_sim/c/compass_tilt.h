@@ -66,9 +66,16 @@ void compass_tilt_restart_filter(compass_tilt_t *t);
 void compass_tilt_update(compass_tilt_t *t, const float a_hat[3], float a_norm_g,
                          const float gyro_radps[3]);
 /* The last estimate in degrees: roll (-180, 180], pitch [-90, 90]; 0 before the first. */
-void compass_tilt_get(const compass_tilt_t *t, float *roll_deg, float *pitch_deg);
+static inline void compass_tilt_get(const compass_tilt_t *t, float *roll_deg, float *pitch_deg)
+{
+    *roll_deg = t->roll_deg;
+    *pitch_deg = t->pitch_deg;
+}
 /* 1 once an estimate exists since the last restart. */
-int compass_tilt_ready(const compass_tilt_t *t);
+static inline int compass_tilt_ready(const compass_tilt_t *t)
+{
+    return t->primed;
+}
 
 #ifdef __cplusplus
 }
