@@ -26,7 +26,7 @@ done
 for header in *.h; do # every header compiles on its own (includes what it uses)
     printf '#include "%s"\n' "$header" | "$CC" "${HOST_FLAGS[@]}" -DUSE_COMPASS -I. -x c -fsyntax-only -
 done
-if grep -q 'compass_test.h\|compass_math.h' compass.h; then
+if grep -Eq '#include "compass_(test|math).h"' compass.h; then
     echo "FAIL: compass.h includes the test hooks or the internal maths header" >&2
     exit 1
 fi
