@@ -71,7 +71,7 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 ABI_VERSION = 2  # must equal COMPASS_ABI_VERSION in firmware_sim/c/compass.h
-_CELLS = 7  # the seed's 7x7x7 measurement buffer (compass.h COMPASS_CELLS_PER_AXIS)
+_CELLS = 7  # 7x7x7 measurement buffer (compass_buffer.h COMPASS_CELLS_PER_AXIS)
 _FIFO_LEN = HEADINGS_PER_PACKET
 _PACKET_LEN = HEADING_PACKET_LENGTH
 _RAW_RECORD_FIELDS = RAW_RECORD_LENGTH // 2  # int16 values per record
@@ -151,7 +151,7 @@ _STATUS_TEXT = {
 }
 
 
-# ---- C structs (mirrors of compass.h; sizes checked against the library at import) ----------
+# ---- C structs (mirrors of compass*.h; sizes checked against the library at import) ---------
 class _Settings(ctypes.Structure):
     _fields_ = (
         ("rate_hz", ctypes.c_uint16),
@@ -559,7 +559,7 @@ class FitResult:
 
 @dataclass(frozen=True)
 class Biquad:
-    """y[k] = b0 x[k] + b1 x[k-1] + b2 x[k-2] + a1 y[k-1] + a2 y[k-2] (the seed's signs)."""
+    """y[k] = b0 x[k] + b1 x[k-1] + b2 x[k-2] + a1 y[k-1] + a2 y[k-2] (docs/algorithm.md §6.1)."""
 
     b0: float
     b1: float

@@ -1,4 +1,4 @@
-"""Issue 2's "Done when" accuracy figure, the gyro-aided tilt, and the batch replay speed.
+"""The firmware's static heading accuracy, the gyro-aided tilt, and the batch replay speed.
 
 Accuracy: a static unit in a 50 uT, 70 degree inclination field with a 60 uT hard iron; the
 firmware calibrates itself from a tumbling motion, then holds 36 headings x 7 tilts (up to 45

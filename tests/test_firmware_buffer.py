@@ -19,7 +19,8 @@ INT32_MAX = 2**31 - 1
 
 
 def reference_cell(accel: tuple[int, int, int]) -> tuple[int, int, int] | None:
-    """The seed's i = (angle + 90) * 7 / 180 per axis, angle = axis angle to the horizontal."""
+    """i = (angle + 90) * 7 / 180 per axis, angle = axis angle to the horizontal (docs/algorithm.md
+    §3.1)."""
     n = math.sqrt(sum(float(a) ** 2 for a in accel))
     if n < 205:  # 0.1 g
         return None

@@ -1,4 +1,4 @@
-"""Firmware driver hooks (seed sec. 6.2) with a fake register file: start saves every control
+"""Firmware driver hooks (docs/algorithm.md §9) with a fake register file: start saves every control
 register of the table and writes the compass settings (standby first, CTRL_REG1 last), stop
 restores them, a rate change is stop + start, and the gyroscope is configured only for gyro tilt.
 The fake ignores control-register writes while the part is active, as the real parts do."""

@@ -47,7 +47,8 @@ def _sphere_counts(
 
 
 def _numpy_fit(counts: np.ndarray) -> tuple[np.ndarray, float]:
-    """The seed's eqs. 11-14 (rows [Bx, By, Bz, 1]) with numpy's least squares, in uT."""
+    """The thesis' eqs. 11-14 (rows [Bx, By, Bz, 1], docs/algorithm.md §4.2) with numpy's least
+    squares, in uT."""
     b = counts.astype(np.float64) * MAG_UT_PER_COUNT
     x = np.column_stack([b, np.ones(len(b))])
     y = (b**2).sum(axis=1)

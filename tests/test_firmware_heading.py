@@ -2,7 +2,8 @@
 
 Runs the C compass through firmware_sim.native (ctypes) with a stored identity calibration (so
 headings are valid without a runtime fit) and the low-pass off, so every sample is compared
-directly: roll/pitch with the seed's eqs. 4/6, heading with vector algebra.
+directly: roll/pitch with the thesis' eqs. 4/6 (docs/algorithm.md §5.1), heading with vector
+algebra (§7).
 """
 
 from __future__ import annotations
