@@ -73,6 +73,14 @@ printf '#include "compass.h"\ncompass_state_t compass_size_probe;\n' >"$tmp/stat
 "$ARM_CC" "${ARM_FLAGS[@]}" -DUSE_COMPASS -I. -c "$tmp/state.c" -o "$tmp/state.o"
 state_bytes=$(arm-none-eabi-size -A "$tmp/state.o" | awk '$1 == ".bss" || $1 == "COMMON" { s += $2 } END { print s + 0 }')
 echo "   caller-owned compass_state_t (RAM, one per compass): $state_bytes bytes"
+link_flags=("${ARM_FLAGS[@]}" -DUSE_COMPASS -I. -ffunction-sections -fdata-sections --specs=nosys.specs
+    -Wl,--gc-sections)
+if "$ARM_CC" "${link_flags[@]}" tests/link_image.c "${SOURCES[@]}" -lm -o "$tmp/image.elf" 2>/dev/null; then
+    echo "   a linked image calling the whole API (tests/link_image.c, --gc-sections, newlib libm):"
+    echo "   $(arm-none-eabi-size "$tmp/image.elf" | awk 'NR == 2 { print "text " $1 ", data " $2 ", bss " $3 " bytes" }')"
+else
+    echo "   (no linked-image size: linking needs libnewlib-arm-none-eabi)"
+fi
 defined=$(for obj in "${arm_objs[@]}"; do arm-none-eabi-nm --defined-only "$obj"; done | awk '{ print $NF }' | sort -u)
 undefined=$(for obj in "${arm_objs[@]}"; do arm-none-eabi-nm -u "$obj"; done | awk '{ print $NF }' | sort -u |
     comm -23 - <(echo "$defined"))

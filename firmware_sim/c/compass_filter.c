@@ -37,21 +37,6 @@ void compass_biquad_init(compass_biquad_state_t *st, float x)
     st->x1 = st->x2 = st->y1 = st->y2 = x;
 }
 
-float compass_biquad_process_angle(const compass_biquad_t *c, compass_biquad_state_t *st,
-                                   float angle_deg)
-{
-    float u = st->x1 + compass_wrap180(angle_deg - st->x1);
-    float y = compass_biquad_process(c, st, u);
-    if (u > 180.0f || u < -180.0f) {
-        float shift = u > 180.0f ? -360.0f : 360.0f;
-        st->x1 += shift;
-        st->x2 += shift;
-        st->y1 += shift;
-        st->y2 += shift;
-    }
-    return compass_wrap180(y);
-}
-
 #else  /* !USE_COMPASS */
 typedef int compass_filter_is_empty_without_use_compass;
 #endif /* USE_COMPASS */

@@ -49,11 +49,6 @@ static inline float compass_biquad_process(const compass_biquad_t *c, compass_bi
     return y;
 }
 
-/* Process one angle in degrees that wraps at +-180: filters the unwrapped angle and keeps the
- * state near 0; returns the filtered angle in [-180, 180). */
-float compass_biquad_process_angle(const compass_biquad_t *c, compass_biquad_state_t *st,
-                                   float angle_deg);
-
 #ifdef __cplusplus
 }
 #endif

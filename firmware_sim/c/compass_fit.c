@@ -324,8 +324,8 @@ static int accepts(const compass_runtime_fit_t *rf, const compass_fit_result_t *
     return res->fit_error_pct <= rf->fit_error_aged_pct || res->n_samples >= rf->fit_samples + more;
 }
 
-/* Fit the buffer and apply the accept rule. periodic: age the current fit first. */
-static void attempt(compass_runtime_fit_t *rf, const compass_buffer_t *buf, int periodic)
+void compass_runtime_fit_attempt(compass_runtime_fit_t *rf, const compass_buffer_t *buf,
+                                 int periodic)
 {
     compass_fit_result_t res;
     samples_t p;
@@ -358,18 +358,6 @@ static void attempt(compass_runtime_fit_t *rf, const compass_buffer_t *buf, int 
     rf->fit_samples = res.n_samples;
     rf->fits_accepted++;
     rf->have_fit = 1;
-}
-
-void compass_runtime_fit_update(compass_runtime_fit_t *rf, const compass_buffer_t *buf,
-                                int new_cell, int enabled)
-{
-    if (new_cell && enabled && compass_buffer_count(buf) >= COMPASS_FIT_MIN_SAMPLES) {
-        attempt(rf, buf, 0);
-    }
-    rf->samples_since_attempt++;
-    if (enabled && rf->samples_since_attempt >= rf->interval_samples) {
-        attempt(rf, buf, 1);
-    }
 }
 
 #else  /* !USE_COMPASS */

@@ -90,11 +90,26 @@ void compass_runtime_fit_set_interval(compass_runtime_fit_t *rf, uint32_t interv
 void compass_runtime_fit_drop(compass_runtime_fit_t *rf);
 /* A new stream: the periodic interval and the status restart; the accepted fit stays. */
 void compass_runtime_fit_restart(compass_runtime_fit_t *rf);
+/* Fit the buffer now and apply the accept rule (docs/algorithm.md §4.6); periodic: age the
+ * accepted fit first. Usually called through compass_runtime_fit_update. */
+void compass_runtime_fit_attempt(compass_runtime_fit_t *rf, const compass_buffer_t *buf,
+                                 int periodic);
 /* After each sample: attempt a fit when a new cell came in use (new_cell) with at least
  * COMPASS_FIT_MIN_SAMPLES cells, and every interval_samples samples (the periodic one ages the
- * accepted fit first). enabled = 0: count the sample, attempt nothing. */
-void compass_runtime_fit_update(compass_runtime_fit_t *rf, const compass_buffer_t *buf,
-                                int new_cell, int enabled);
+ * accepted fit first). enabled = 0: count the sample, attempt nothing. Inline: it runs every
+ * sample, the attempts are calls. */
+static inline void compass_runtime_fit_update(compass_runtime_fit_t *rf,
+                                              const compass_buffer_t *buf, int new_cell,
+                                              int enabled)
+{
+    if (new_cell && enabled && compass_buffer_count(buf) >= COMPASS_FIT_MIN_SAMPLES) {
+        compass_runtime_fit_attempt(rf, buf, 0);
+    }
+    rf->samples_since_attempt++;
+    if (enabled && rf->samples_since_attempt >= rf->interval_samples) {
+        compass_runtime_fit_attempt(rf, buf, 1);
+    }
+}
 /* 1 when an accepted fit is in use; then hard_iron_ut gets its hard iron (uT). */
 static inline int compass_runtime_fit_get(const compass_runtime_fit_t *rf, float hard_iron_ut[3])
 {

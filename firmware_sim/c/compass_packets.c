@@ -45,21 +45,6 @@ void compass_fifo_init(compass_fifo_t *f)
     memset(f, 0, sizeof(*f));
 }
 
-int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
-                        uint8_t packet[COMPASS_HEADING_PACKET_LEN])
-{
-    if (f->n == 0u) {
-        f->first_counter = counter;
-    }
-    f->decideg[f->n++] = decideg;
-    if (f->n < COMPASS_FIFO_LEN) {
-        return 0;
-    }
-    compass_pack_heading_packet(f->decideg, f->first_counter, packet);
-    f->n = 0;
-    return 1;
-}
-
 /* The records after a header_len-byte header (the caller writes the header): n records of
  * record_len bytes, each little-endian i16 values. Returns the frame length, 0 if it does not fit
  * out_len (or n is 0 or absurd). */

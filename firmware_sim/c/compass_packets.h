@@ -30,12 +30,27 @@ typedef struct {
     uint8_t n;              /* headings in the FIFO */
 } compass_fifo_t;
 
+/* compass_data: 8 headings in 0.1 degree (values > 3599 other than 0xFFF are sent as 0xFFF). */
+void compass_pack_heading_packet(const uint16_t decideg[COMPASS_FIFO_LEN], uint32_t first_counter,
+                                 uint8_t out[COMPASS_HEADING_PACKET_LEN]);
 /* Empty. */
 void compass_fifo_init(compass_fifo_t *f);
 /* Push the heading of sample `counter`; when it is the 8th, pack the FIFO into packet, empty
- * it and return 1; else return 0 (packet untouched). */
-int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
-                        uint8_t packet[COMPASS_HEADING_PACKET_LEN]);
+ * it and return 1; else return 0 (packet untouched). Inline: it runs every sample. */
+static inline int compass_fifo_update(compass_fifo_t *f, uint16_t decideg, uint32_t counter,
+                                      uint8_t packet[COMPASS_HEADING_PACKET_LEN])
+{
+    if (f->n == 0u) {
+        f->first_counter = counter;
+    }
+    f->decideg[f->n++] = decideg;
+    if (f->n < COMPASS_FIFO_LEN) {
+        return 0;
+    }
+    compass_pack_heading_packet(f->decideg, f->first_counter, packet);
+    f->n = 0;
+    return 1;
+}
 /* A heading in [0, 360) degrees to 0.1 degree, rounded, 0..3599. */
 static inline uint16_t compass_heading_decideg(float heading_deg)
 {
@@ -43,9 +58,6 @@ static inline uint16_t compass_heading_decideg(float heading_deg)
     return decideg >= 3600u ? 0u : decideg;
 }
 
-/* compass_data: 8 headings in 0.1 degree (values > 3599 other than 0xFFF are sent as 0xFFF). */
-void compass_pack_heading_packet(const uint16_t decideg[COMPASS_FIFO_LEN], uint32_t first_counter,
-                                 uint8_t out[COMPASS_HEADING_PACKET_LEN]);
 /* compass_raw: n records of 9 int16; returns bytes written, 0 if n == 0 or it does not fit. */
 size_t compass_pack_raw_frame(uint16_t first_counter_lo, const int16_t *records, size_t n,
                               uint8_t *out, size_t out_len);

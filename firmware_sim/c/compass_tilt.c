@@ -105,6 +105,22 @@ static void up_to_angles(const float up[3], float *roll_deg, float *pitch_deg)
     *pitch_deg = atan2f(-up[0], up[1] * sr + up[2] * cr) * COMPASS_DEG_PER_RAD; /* eq. 6 */
 }
 
+/* The low-pass on an angle that wraps at +-180 degrees: filters the unwrapped angle and keeps
+ * the state near 0; returns the filtered angle in [-180, 180). */
+static float filter_wrapped(const compass_biquad_t *c, compass_biquad_state_t *st, float angle_deg)
+{
+    float u = st->x1 + compass_wrap180(angle_deg - st->x1);
+    float y = compass_biquad_process(c, st, u);
+    if (u > 180.0f || u < -180.0f) {
+        float shift = u > 180.0f ? -360.0f : 360.0f;
+        st->x1 += shift;
+        st->x2 += shift;
+        st->y1 += shift;
+        st->y2 += shift;
+    }
+    return compass_wrap180(y);
+}
+
 /* Accelerometer tilt: the low-pass on roll (wrap-safe) and pitch (docs/algorithm.md §6.2). */
 static void filter_angles(compass_tilt_t *t, float *roll_deg, float *pitch_deg)
 {
@@ -114,7 +130,7 @@ static void filter_angles(compass_tilt_t *t, float *roll_deg, float *pitch_deg)
         t->filter_primed = 1;
         return;
     }
-    *roll_deg = compass_biquad_process_angle(&t->lowpass, &t->lp_roll, *roll_deg);
+    *roll_deg = filter_wrapped(&t->lowpass, &t->lp_roll, *roll_deg);
     /* the filter state keeps its overshoot; the output stays a pitch angle */
     *pitch_deg = compass_clamp(compass_biquad_process(&t->lowpass, &t->lp_pitch, *pitch_deg),
                                -90.0f, 90.0f);

@@ -1,0 +1,47 @@
+/*
+ * count_update.c - the per-sample driver that ../measure_cost.sh runs under valgrind callgrind:
+ * every row of a recording (9 int16 per row: mag, accel, gyro counts; little-endian, as
+ * written by measure_cost.sh) through compass_update, first with accelerometer tilt, then with
+ * gyro tilt, defaults otherwise (runtime fit on, recal every 500 samples). Not compiled by
+ * setup.py (it lives in a subfolder). Usage: count_update FILE [fit_off]
+ */
+#include <stdio.h>
+#include <string.h>
+
+#include "compass.h"
+
+#define MAX_ROWS 20000
+
+static int16_t rows[MAX_ROWS][9];
+
+int main(int argc, char **argv)
+{
+    static compass_state_t s;
+    compass_settings_t st;
+    compass_output_t out;
+    FILE *f;
+    size_t n, i;
+    unsigned mode, valid = 0;
+    if (argc < 2 || (f = fopen(argv[1], "rb")) == NULL) {
+        printf("usage: count_update FILE [fit_off]\n");
+        return 2;
+    }
+    n = fread(rows, sizeof(rows[0]), MAX_ROWS, f);
+    fclose(f);
+    for (mode = 0; mode < 2u; mode++) {
+        compass_settings_default(&st);
+        st.tilt_mode = (uint8_t)mode;
+        st.recal_interval_samples = 500u;
+        st.runtime_fit_on = (uint8_t)(argc > 2 && strcmp(argv[2], "fit_off") == 0 ? 0u : 1u);
+        if (compass_init(&s, &st) != COMPASS_OK || compass_start(&s, NULL) != COMPASS_OK) {
+            return 1;
+        }
+        for (i = 0; i < n; i++) {
+            (void)compass_update(&s, &rows[i][0], &rows[i][3], mode ? &rows[i][6] : NULL,
+                                 (uint32_t)i, &out);
+            valid += out.heading_valid;
+        }
+    }
+    printf("%u updates, %u valid headings\n", (unsigned)(2u * n), valid);
+    return 0;
+}
