@@ -1,10 +1,13 @@
 /*
- * compass_packets.c - byte packing of the compass GATT streams (protocol/PROTOCOL.md) and the
- * CRC-16/CCITT-FALSE. Pure functions, little-endian, no state; callable from any context.
+ * compass_packets.c - byte packing of the compass GATT streams (protocol/PROTOCOL.md), the
+ * CRC-16/CCITT-FALSE and the heading FIFO (docs/algorithm.md §8). The packers are pure,
+ * little-endian and callable from any context; the FIFO works on the caller's compass_fifo_t.
  */
-#include "compass.h"
+#include "compass_packets.h"
 
 #ifdef USE_COMPASS
+
+#include <string.h>
 
 static void put_u16(uint8_t *out, uint16_t v)
 {
@@ -35,6 +38,11 @@ void compass_pack_heading_packet(const uint16_t decideg[COMPASS_FIFO_LEN], uint3
         }
         put_u16(&out[2u * i], (uint16_t)(heading | (uint16_t)(nibble << 12)));
     }
+}
+
+void compass_fifo_init(compass_fifo_t *f)
+{
+    memset(f, 0, sizeof(*f));
 }
 
 /* The records after a header_len-byte header (the caller writes the header): n records of
