@@ -1,7 +1,8 @@
 """ctypes loader of the firmware compass module (firmware_sim/c, built by the package build).
 
 This is the ONE place that declares the C library's ctypes signatures and mirrors its structs.
-At import it loads ``firmware_sim/_compass_native*.so``, checks ``compass_abi_version()`` and
+At import it loads ``firmware_sim/_compass_native.so`` (``.dylib`` on macOS, ``.dll`` on
+Windows: `LIBRARY_FILENAME`, the name setup.py builds), checks ``compass_abi_version()`` and
 the size of every struct crossing the boundary, and raises `FirmwareError` on any mismatch.
 
 It owns `FirmwareCompass` (one compass state, owned by Python memory, driven sample by sample
@@ -20,9 +21,9 @@ from __future__ import annotations
 
 import ctypes
 import enum
-import importlib.machinery
 import logging
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -255,15 +256,42 @@ def _output_dtype() -> np.dtype[Any]:
 
 
 # ---- loading ------------------------------------------------------------------------------------
-def _find_library() -> Path:
-    here = Path(__file__).resolve().parent
-    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        candidate = here / f"_compass_native{suffix}"
-        if candidate.exists():
-            return candidate
+#: The compiled library's file name. Plain C without the Python C API, so no Python version in
+#: it: one wheel per platform serves every supported Python (setup.py builds it under this name).
+LIBRARY_FILENAME = "_compass_native" + {"win32": ".dll", "darwin": ".dylib"}.get(sys.platform, ".so")
+
+
+def _find_library(
+    package_dir: Path | None = None, search_path: Sequence[str] | None = None
+) -> Path:
+    """The compiled library: next to this module first (an installed package, or a checkout
+    with an editable install), else the first ``firmware_sim/`` on `search_path` (default
+    sys.path) that has one: this module was then imported from a source folder that shadows
+    the installed package (``python -m firmware_sim`` run in the repository root). Raises
+    `FirmwareError` naming every place it looked."""
+    here = (package_dir or Path(__file__).parent).resolve()
+    looked = [here]
+    if (here / LIBRARY_FILENAME).is_file():
+        return here / LIBRARY_FILENAME
+    for entry in sys.path if search_path is None else search_path:
+        folder = (Path(entry or ".") / "firmware_sim").resolve()
+        if folder in looked:
+            continue
+        looked.append(folder)
+        if (folder / LIBRARY_FILENAME).is_file():
+            _log.warning(
+                "firmware_sim was imported from %s, which has no %s (a source checkout?); "
+                "using the installed one in %s",
+                here,
+                LIBRARY_FILENAME,
+                folder,
+            )
+            return folder / LIBRARY_FILENAME
     raise FirmwareError(
-        f"compiled compass library not found in {here} (looked for _compass_native with suffixes "
-        f"{importlib.machinery.EXTENSION_SUFFIXES}); build it with `pip install -e .`"
+        f"compiled compass library {LIBRARY_FILENAME} not found; looked in "
+        f"{', '.join(str(p) for p in looked)}. In a source checkout build it with "
+        "`pip install -e .`; to use an installed package, run from a directory without a "
+        "firmware_sim/ folder"
     )
 
 

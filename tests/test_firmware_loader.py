@@ -4,7 +4,6 @@ argument, and the C packers against an independent struct-based reference and pr
 from __future__ import annotations
 
 import ctypes
-import importlib.machinery
 import re
 import struct
 from pathlib import Path
@@ -42,7 +41,7 @@ def test_abi_and_struct_sizes_match() -> None:
 
 
 def test_loader_errors_are_clear(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(importlib.machinery, "EXTENSION_SUFFIXES", [".nothing-here"])
+    monkeypatch.setattr(native, "LIBRARY_FILENAME", "nothing-here.so")
     with pytest.raises(FirmwareError, match="pip install -e"):
         native._find_library()
     monkeypatch.undo()
