@@ -258,7 +258,8 @@ def _output_dtype() -> np.dtype[Any]:
 # ---- loading ------------------------------------------------------------------------------------
 #: The compiled library's file name. Plain C without the Python C API, so no Python version in
 #: it: one wheel per platform serves every supported Python (setup.py builds it under this name).
-LIBRARY_FILENAME = "_compass_native" + {"win32": ".dll", "darwin": ".dylib"}.get(sys.platform, ".so")
+_LIBRARY_SUFFIX = {"win32": ".dll", "darwin": ".dylib"}.get(sys.platform, ".so")
+LIBRARY_FILENAME = "_compass_native" + _LIBRARY_SUFFIX
 
 
 def _find_library(
