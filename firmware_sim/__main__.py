@@ -19,7 +19,8 @@ with {"kind": "rotated", "next": "<file name of the next segment>"} and segments
 previous one are deleted, so at most about 2 N bytes stay on disk. A reader follows the
 "rotated" lines (compass_studio/link.py does).
 
-Runs one asyncio loop in the main thread.
+Runs one asyncio loop in the main thread (plus, on Windows with `--exit-with-stdin`, one
+thread that only waits for standard input to close).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -208,8 +210,7 @@ async def serve(args: argparse.Namespace, ready: Callable[[str], None] | None = 
                 peripheral.faults.lose_notifications(args.lose_notifications)
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+        _stop_on_signals(loop, stop)
         if args.exit_with_stdin:
             _stop_at_stdin_eof(loop, stop)
         logger.info(
@@ -239,7 +240,29 @@ def _stop_at_stdin_eof(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> 
             logger.info("standard input closed")
             stop.set()
 
-    loop.add_reader(fd, on_readable)
+    try:
+        loop.add_reader(fd, on_readable)
+    except NotImplementedError:  # Windows' event loops watch sockets only: a reader thread
+        threading.Thread(target=_wait_for_eof, args=(fd, loop, stop), daemon=True).start()
+
+
+def _wait_for_eof(fd: int, loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
+    """Reader thread (where the loop cannot watch stdin): block until EOF, then set `stop`."""
+    with contextlib.suppress(OSError):
+        while os.read(fd, 4096):
+            pass
+    logger.info("standard input closed")
+    loop.call_soon_threadsafe(stop.set)
+
+
+def _stop_on_signals(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
+    """SIGINT/SIGTERM set `stop`: through the loop where it can (POSIX), else (Windows, whose
+    event loops have no add_signal_handler) a plain handler that hands over to the loop."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except NotImplementedError:
+            signal.signal(sig, lambda _sig, _frame: loop.call_soon_threadsafe(stop.set))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -55,6 +55,16 @@ find_python() { # $1 = 3.X -> path of a working interpreter of that version, or 
     done
 }
 
+limited() { # $1 = seconds, then a command: `timeout` where there is one (not on stock macOS)
+    local seconds=$1
+    shift
+    if command -v timeout >/dev/null 2>&1; then timeout "$seconds" "$@"; else "$@"; fi
+}
+
+native_path() { # a path as the interpreter spells it (Windows: C:/...; elsewhere unchanged)
+    if command -v cygpath >/dev/null 2>&1; then cygpath -m "$1"; else echo "$1"; fi
+}
+
 venv_bin() { # a venv's scripts folder (bin, or Scripts on Windows)
     if [ -d "$1/Scripts" ]; then echo "$1/Scripts"; else echo "$1/bin"; fi
 }
@@ -111,28 +121,31 @@ EOF
     echo "   pip install of the wheel (with its dependencies) in $INSTALL_S s"
 
     cd "$dir/run" || return 1
-    export XDG_DATA_HOME="$dir/xdg" QT_QPA_PLATFORM=offscreen COMPASS_STUDIO_EMULATOR_DIR="$dir/nvm"
+    # Keep the user's data folders out of it (records, the emulated unit's memory).
+    XDG_DATA_HOME=$(native_path "$dir/xdg")
+    COMPASS_STUDIO_EMULATOR_DIR=$(native_path "$dir/nvm")
+    export XDG_DATA_HOME COMPASS_STUDIO_EMULATOR_DIR QT_QPA_PLATFORM=offscreen
     local cs="$bin/compass-studio"
 
     STEP="compass-studio scan --sim --json"
-    timeout 120 "$cs" scan --sim --json --timeout 3 >scan.json 2>>"$log" || return 1
+    limited 120 "$cs" scan --sim --json --timeout 3 >scan.json 2>>"$log" || return 1
     "$bin/python" -c 'import json,sys; u=json.load(open("scan.json"))["units"]; assert u, u; print("   scan:", u[0]["name"])' ||
         return 1
 
     STEP="compass-studio stream --sim --mode raw"
-    timeout 120 "$cs" stream --sim --rate 50 --mode raw --duration 3 --out rec.csv --json \
+    limited 120 "$cs" stream --sim --rate 50 --mode raw --duration 3 --out rec.csv --json \
         >stream.json 2>>"$log" || return 1
     "$bin/python" -c 'import json; s=json.load(open("stream.json")); assert s["received"] > 0, s; print("   stream: received", s["received"], "lost", s["lost"])' ||
         return 1
 
     STEP="compass-studio calibrate --sim"
-    timeout 180 "$cs" calibrate --sim --duration 15 --records "sqlite:///$dir/records.db" \
+    limited 180 "$cs" calibrate --sim --duration 15 --records "sqlite:///$(native_path "$dir/records.db")" \
         --out cal.json --json >cal.json.out 2>>"$log" || return 1
     "$bin/python" -c 'import json; c=json.load(open("cal.json.out")); assert c["verdict"] in ("good","acceptable","poor","refused"), c; print("   calibrate: verdict", c["verdict"], "fit error", c["fit_error_pct"], "%")' ||
         return 1
 
     STEP="compass-studio replay of the recording"
-    timeout 120 "$cs" replay rec.csv --out replayed.csv >>"$log" 2>&1 || return 1
+    limited 120 "$cs" replay rec.csv --out replayed.csv >>"$log" 2>&1 || return 1
     "$bin/python" -c 'rows=sum(1 for l in open("replayed.csv") if l[:1].isdigit()); assert rows > 0; print("   replay:", rows, "rows")' ||
         return 1
 
@@ -146,11 +159,11 @@ EOF
 
     if "$cs" --help 2>/dev/null | grep -q -- "--soak"; then
         STEP="compass-studio --sim --soak 5 (offscreen)"
-        timeout 180 "$cs" --sim --soak 5 --json >soak.json 2>>"$log" || return 1
+        limited 180 "$cs" --sim --soak 5 --json >soak.json 2>>"$log" || return 1
         echo "   studio soak: $(tail -n 1 soak.json | cut -c1-150)"
     else
         STEP="studio start (screenshot job, offscreen; this CLI has no --soak)"
-        timeout 180 "$bin/python" -m compass_studio.gui.screenshot shot.png --seconds 4 --no-gl \
+        limited 180 "$bin/python" -m compass_studio.gui.screenshot shot.png --seconds 4 --no-gl \
             >shot.json 2>>"$log" || return 1
         "$bin/python" -c 'import json; s=json.loads(open("shot.json").read().splitlines()[-1]); assert s["received"] > 0, s; print("   studio:", s["platform"], "received", s["received"], "verdict", s["verdict"])' ||
             return 1
@@ -177,7 +190,7 @@ serve_check() { # $1 = venv scripts folder, $2 = folder to start it from
         return 1
     fi
     port=${line##*:}
-    timeout 60 "$bin/compass-studio" scan --hci "tcp-client:127.0.0.1:$port" --json --timeout 3 \
+    limited 60 "$bin/compass-studio" scan --hci "tcp-client:127.0.0.1:$port" --json --timeout 3 \
         >"$WORK/serve-scan.json" 2>>"$WORK/serve.err"
     local scan_status=$?
     kill "$pid" 2>/dev/null

@@ -168,3 +168,44 @@ def test_no_library_anywhere_names_every_place_looked(tmp_path: Path) -> None:
     assert str((tmp_path / "other" / "firmware_sim").resolve()) in message
     assert "pip install -e ." in message and native.LIBRARY_FILENAME in message
     assert message.count(str(checkout.resolve())) == 1  # the module's folder listed once
+
+
+# `python -m firmware_sim serve` with an event loop that, as on Windows, has neither
+# add_reader for standard input nor add_signal_handler: the fallbacks must still stop it.
+_WINDOWS_LIKE_SERVE = """
+import asyncio, sys
+def refuse(*args, **kwargs):
+    raise NotImplementedError
+asyncio.SelectorEventLoop.add_reader = refuse
+asyncio.SelectorEventLoop.add_signal_handler = refuse
+from firmware_sim.__main__ import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("stop_by", ["stdin-eof", "sigterm"])
+def test_serve_stops_without_loop_signal_and_reader_support(stop_by: str) -> None:
+    import signal
+
+    process = subprocess.Popen(
+        [sys.executable, "-c", _WINDOWS_LIKE_SERVE, "serve", "--hci", "tcp-server:127.0.0.1:0"]
+        + (["--exit-with-stdin"] if stop_by == "stdin-eof" else []),
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None and process.stdin is not None
+        assert process.stdout.readline().startswith("listening on tcp-server:127.0.0.1:")
+        if stop_by == "stdin-eof":
+            process.stdin.close()
+        else:
+            process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=60) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.stderr is not None
+    assert "stopping" in process.stderr.read()
