@@ -160,7 +160,8 @@ EOF
     if "$cs" --help 2>/dev/null | grep -q -- "--soak"; then
         STEP="compass-studio --sim --soak 5 (offscreen)"
         limited 180 "$cs" --sim --soak 5 --json >soak.json 2>>"$log" || return 1
-        echo "   studio soak: $(tail -n 1 soak.json | cut -c1-150)"
+        "$bin/python" -c 'import json; s=json.loads(open("soak.json").read().splitlines()[-1]); assert s["received"] > 0, s; print("   studio soak:", s["seconds"], "s, received", s["received"], "lost", s["lost"], "fps", s["fps"])' ||
+            return 1
     else
         STEP="studio start (screenshot job, offscreen; this CLI has no --soak)"
         limited 180 "$bin/python" -m compass_studio.gui.screenshot shot.png --seconds 4 --no-gl \
