@@ -34,7 +34,7 @@ PACKAGE_DATA: dict[str, list[str]] = tomllib.loads(
 )["tool"]["setuptools"]["package-data"]
 BUILD_PRODUCTS = ("*.so", "*.dylib", "*.dll", "*.pyd", "*.o", "*.pyc")
 #: Sources that go in the sdist only (MANIFEST.in): the C checks and the C test programs.
-SDIST_ONLY = ("firmware_sim/c/check.sh", "firmware_sim/c/tests/*")
+SDIST_ONLY = ("firmware_sim/c/check.sh", "firmware_sim/c/measure_*", "firmware_sim/c/tests/*")
 RESOURCE_READ = re.compile(
     r"""resources\.files\(\s*["'](\w+)["']\s*\)\s*(?:\.joinpath\(\s*["']([^"']+)["']|/\s*["']([^"']+)["'])"""
 )
