@@ -187,25 +187,25 @@ sys.exit(main(sys.argv[1:]))
 def test_serve_stops_without_loop_signal_and_reader_support(stop_by: str) -> None:
     import signal
 
-    process = subprocess.Popen(
+    with subprocess.Popen(  # closes the pipes on the way out (warnings are errors)
         [sys.executable, "-c", _WINDOWS_LIKE_SERVE, "serve", "--hci", "tcp-server:127.0.0.1:0"]
         + (["--exit-with-stdin"] if stop_by == "stdin-eof" else []),
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-    )
-    try:
-        assert process.stdout is not None and process.stdin is not None
-        assert process.stdout.readline().startswith("listening on tcp-server:127.0.0.1:")
-        if stop_by == "stdin-eof":
-            process.stdin.close()
-        else:
-            process.send_signal(signal.SIGTERM)
-        assert process.wait(timeout=60) == 0
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    assert process.stderr is not None
-    assert "stopping" in process.stderr.read()
+    ) as process:
+        try:
+            assert process.stdout is not None and process.stdin is not None
+            assert process.stdout.readline().startswith("listening on tcp-server:127.0.0.1:")
+            if stop_by == "stdin-eof":
+                process.stdin.close()
+            else:
+                process.send_signal(signal.SIGTERM)
+            assert process.wait(timeout=60) == 0
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+        assert process.stderr is not None
+        assert "stopping" in process.stderr.read()
