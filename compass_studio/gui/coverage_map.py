@@ -93,6 +93,7 @@ class CoverageMap(QWidget):
         self.legend = QLabel(legend)
         self.summary = QLabel("0 of 100 regions covered")
         self.summary.setStyleSheet("font-weight: 600;")
+        self.summary.setWordWrap(True)
         self.hint = QLabel("Stream with raw axes and turn the unit through every orientation.")
         self.hint.setWordWrap(True)
         self.hint.setStyleSheet("color: #0969da; font-weight: 600;")

@@ -149,6 +149,7 @@ class EllipsoidView(QWidget):
         self.caption.setStyleSheet("color: #57606a;")
         self.fit_label = QLabel("no fit yet: stream with raw axes and turn the unit")
         self.fit_label.setStyleSheet("font-weight: 600;")
+        self.fit_label.setWordWrap(True)
 
         row = QHBoxLayout()
         row.addWidget(self.graphics, 1)

@@ -40,6 +40,7 @@ from compass_studio.gui.gl_support import gl_unavailable_reason
 from compass_studio.gui.heading_plot import HeadingPlot
 from compass_studio.gui.interference_panel import InterferencePanel
 from compass_studio.gui.link_banner import LinkBanner
+from compass_studio.gui.menus import install_menus
 from compass_studio.gui.message_bar import MessageBar
 from compass_studio.gui.options import GuiOptions, gui_sim_scenarios
 from compass_studio.gui.raw_plot import RawAxesPlot
@@ -55,6 +56,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: minimum widths of the side columns: with the centre they fit a 1366 px wide laptop screen
+LEFT_COLUMN_PX = 280
+RIGHT_COLUMN_PX = 360
 TAB_RAW, TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_3D = 0, 1, 2, 3
 
 
@@ -144,16 +148,19 @@ class MainWindow(QMainWindow):
         right_layout.addWidget(calibration_box, 1)
 
         split = QSplitter(Qt.Orientation.Horizontal)
-        split.addWidget(_scroll(left, 300))
+        split.addWidget(_scroll(left, LEFT_COLUMN_PX))
         split.addWidget(centre)
-        split.addWidget(_scroll(right, 440))
+        split.addWidget(_scroll(right, RIGHT_COLUMN_PX))
         split.setStretchFactor(0, 0)
         split.setStretchFactor(1, 1)
         split.setStretchFactor(2, 0)
+        # side columns at their minimum, the live views take the rest
+        split.setSizes([LEFT_COLUMN_PX, 10 * (LEFT_COLUMN_PX + RIGHT_COLUMN_PX), RIGHT_COLUMN_PX])
         self.setCentralWidget(split)
         self.setStatusBar(self.status_bar)
 
         self._wire()
+        self.menu_actions = install_menus(self)
         self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()
         self.ticks = 0
@@ -214,6 +221,9 @@ class MainWindow(QMainWindow):
         self.device_panel.show_status(name, status)
 
     def _on_start_requested(self, config: StreamConfig) -> None:
+        # the Start button is disabled while the unit is configured: keep the focus off the
+        # edit fields Qt would otherwise move it to
+        self.tabs.setFocus()
         # No redraws while the unit is configured (stop, rate, start: a few write round trips),
         # so the restart is quick; every stream of the new run starts at counter 0 (session).
         self.timer.stop()

@@ -50,6 +50,7 @@ class RawAxesPlot(QWidget):
             "Raw axes need the raw stream: choose mode 'heading + raw axes' and start."
         )
         self.notice.setStyleSheet("color: #9a6700;")
+        self.notice.setWordWrap(True)
         self.graphics = pg.GraphicsLayoutWidget()
         self.mag_plot = self.graphics.addPlot(
             row=0, col=0, title="Magnetometer (raw, uncalibrated)"

@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from PySide6.QtWidgets import QLabel, QStatusBar, QWidget
+from PySide6.QtWidgets import QLabel, QSizePolicy, QStatusBar, QWidget
 
+from compass_studio.gui.elided_label import ElidedLabel
 from compass_studio.gui.wmm import wmm_info
 
 if TYPE_CHECKING:
@@ -30,16 +31,24 @@ def _lost(n: int) -> str:
 class StudioStatusBar(QStatusBar):
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
-        self.link = QLabel("no link")
+        # every text elides or clips: a growing count never widens the window
+        self.link = ElidedLabel("no link")
         self.state = QLabel("")
-        self.rate = QLabel("rate n/a")
+        self.rate = ElidedLabel("rate n/a")
         self.counts = QLabel("received 0, lost 0")
-        self.latency = QLabel("latency n/a")
-        for label in (self.link, self.state, self.rate, self.counts, self.latency):
+        self.latency = ElidedLabel("latency n/a")
+        for label, stretch in (
+            (self.link, 3),
+            (self.state, 1),
+            (self.rate, 2),
+            (self.counts, 3),
+            (self.latency, 2),
+        ):
             label.setStyleSheet("padding: 0 6px;")
-            self.addWidget(label)
+            label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+            self.addWidget(label, stretch)
         info = wmm_info()
-        self.wmm = QLabel(f"{info.name} (epoch {info.epoch:.1f})")
+        self.wmm = ElidedLabel(f"{info.name} (epoch {info.epoch:.1f})")
         self.wmm.setToolTip(info.label())
         self.addPermanentWidget(self.wmm)
 
