@@ -6,8 +6,11 @@ advertising with `protocol.advertising.advertising_data(serial)`, and the sample
 the unit at its sample rate and sends its notifications.
 
 - Reads and writes go straight to the unit; a `UnitWriteError(att_code)` (or a write rejected by
-  fault injection) becomes an ATT Error Response with that code. A write without response that
-  the unit refuses is dropped silently, as the ATT protocol has no way to answer it.
+  fault injection) becomes an ATT Error Response with that code. Every request gets a response:
+  a write to a characteristic without the write property is answered Write Not Permitted
+  (0x03), a read without the read property Read Not Permitted (0x02), and any other exception
+  in a handler Unlikely Error (0x0E, logged). A write without response that the unit refuses
+  is dropped silently, as the ATT protocol has no way to answer it.
 - Sampler: while the unit streams, sample k (counted from the start of the stream or the last
   rate change, like the unit's sample counter) is due at loop time t0 + k * sample_period_s;
   the task wakes at each due time and calls `unit.advance(n, mtu=ATT_MTU)` for every whole
@@ -253,11 +256,10 @@ class EmulatedPeripheral:
     def _build_service(self) -> None:
         characteristics = []
         for spec in CHARACTERISTICS:
+            # Every characteristic gets both handlers, so an operation its properties do not
+            # allow is answered with an ATT error (Bumble would raise inside itself instead).
             value = gatt.CharacteristicValue(
-                read=self._make_reader(spec) if Property.READ in spec.properties else None,
-                write=self._make_writer(spec)
-                if spec.properties & (Property.WRITE | Property.WRITE_WITHOUT_RESPONSE)
-                else None,
+                read=self._make_reader(spec), write=self._make_writer(spec)
             )
             characteristic: gatt.Characteristic[bytes] = gatt.Characteristic(
                 spec.uuid, _bumble_properties(spec), _bumble_permissions(spec), value
@@ -328,19 +330,25 @@ class EmulatedPeripheral:
 
     # ------------------------------------------------------ GATT callbacks
     def _make_reader(self, spec: Characteristic) -> Callable[[Connection], bytes]:
+        readable = Property.READ in spec.properties
+
         def read(_connection: Connection) -> bytes:
+            if not readable:
+                raise att.ATT_Error(error_code=att.ATT_READ_NOT_PERMITTED_ERROR)
             try:
                 return self.unit.read(spec)
             except Exception as exc:
-                att_code = getattr(exc, "att_code", None)
-                if att_code is None:
-                    raise
-                raise att.ATT_Error(error_code=int(att_code), message=str(exc)) from exc
+                raise _as_att_error(exc, f"read of {spec.name}") from exc
 
         return read
 
     def _make_writer(self, spec: Characteristic) -> Callable[[Connection, bytes], None]:
+        writable = bool(spec.properties & (Property.WRITE | Property.WRITE_WITHOUT_RESPONSE))
+
         def write(_connection: Connection, value: bytes) -> None:
+            if not writable:
+                logger.info("write to %s refused: not writable", spec.name)
+                raise att.ATT_Error(error_code=att.ATT_WRITE_NOT_PERMITTED_ERROR)
             code = self.faults.write_rejection(spec)
             if code is not None:
                 logger.info("fault: write to %s rejected with 0x%02X", spec.name, code)
@@ -348,11 +356,7 @@ class EmulatedPeripheral:
             try:
                 self.unit.write(spec, bytes(value))
             except Exception as exc:
-                att_code = getattr(exc, "att_code", None)
-                if att_code is None:
-                    raise
-                logger.info("write to %s refused by the unit: 0x%02X", spec.name, att_code)
-                raise att.ATT_Error(error_code=int(att_code), message=str(exc)) from exc
+                raise _as_att_error(exc, f"write to {spec.name}") from exc
             self._state_changed()
 
         return write
@@ -519,6 +523,20 @@ class EmulatedPeripheral:
             self.unit.report_dropped(end - start + 1)
             self.stats.samples_dropped += end - start + 1
             self._dropped_through = end
+
+
+def _as_att_error(exc: Exception, what: str) -> att.ATT_Error:
+    """The ATT error a failed unit operation is answered with: the unit's own code
+    (`att_code`, e.g. UnitWriteError) or, for anything unexpected, Unlikely Error (0x0E)
+    with the failure logged, so no request is left without a response."""
+    att_code = getattr(exc, "att_code", None)
+    if isinstance(exc, att.ATT_Error):
+        return exc
+    if att_code is None:
+        logger.error("%s failed: %r; answered with Unlikely Error", what, exc, exc_info=exc)
+        return att.ATT_Error(error_code=att.ATT_UNLIKELY_ERROR_ERROR, message=str(exc))
+    logger.info("%s refused by the unit: 0x%02X", what, int(att_code))
+    return att.ATT_Error(error_code=int(att_code), message=str(exc))
 
 
 def _resolve(future: asyncio.Future[None]) -> None:
