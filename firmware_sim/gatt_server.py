@@ -23,7 +23,8 @@ the unit at its sample rate and sends its notifications.
 - Radio activity (`unit.set_radio_activity`) is on while the unit transmits (a notification
   went out this tick or packets are still waiting for the air), off otherwise.
 - One central at a time (advertising stops while connected). Disconnection stops the stream
-  (the firmware stops the compass, restoring its registers) and advertising restarts.
+  (the firmware stops the compass, restoring its registers), reverts a calibration written but
+  not committed (`DisconnectAware` units) and advertising restarts.
 - The ATT_MTU the unit accepts is at most 247 (ATT_MTU_PREFERRED).
 - Side channel for tests: `on_notification` receives a `NotificationRecord` for every
   notification the unit produced (sent or dropped) with the loop time the newest sample in it
@@ -93,6 +94,14 @@ class NotificationLike(Protocol):
 
     @property
     def sample_counter(self) -> int: ...
+
+
+@runtime_checkable
+class DisconnectAware(Protocol):
+    """A unit that acts when its central's connection ends (firmware_sim.unit.EmulatedUnit
+    reverts an uncommitted calibration, PROTOCOL.md section 15)."""
+
+    def central_disconnected(self) -> None: ...
 
 
 class UnitLike(Protocol):
@@ -373,6 +382,12 @@ class EmulatedPeripheral:
         self._connection = None
         self._subscribed = set()
         self._stop_stream()
+        if isinstance(self.unit, DisconnectAware):
+            try:
+                self.unit.central_disconnected()
+            except Exception:
+                logger.exception("%s: disconnect handling failed", self.unit.name)
+            self._state_changed()
         self._set_radio_activity(False)
 
     def _stop_stream(self) -> None:

@@ -20,7 +20,8 @@ own settings through the register emulator); off = `stop(bus)` (registers restor
 counter resumes. A new rate stops and restarts the compass (counter, buffer, filter, FIFO
 restart); writing the current rate changes nothing. A calibration write (CRC, version,
 plausibility checked by protocol) takes effect at once through `set_stored_calibration` (buffer
-and filter restart) and is volatile until COMMIT stores it in NVM (nvm.py). Partly filled
+and filter restart) and is volatile until COMMIT stores it in NVM (nvm.py); when the central
+disconnects before COMMIT, `central_disconnected` reverts it to the committed one. Partly filled
 raw/accel batches are discarded when streaming stops.
 
 While not streaming, `advance()` still moves the unit's time and runs the unit's own activity,
@@ -467,6 +468,20 @@ class EmulatedUnit:
         _log.info("%s: command %s", self.name, command.name)
 
     # -- link hooks ----------------------------------------------------------------------
+    def central_disconnected(self) -> None:
+        """The central's connection ended (PROTOCOL.md section 15): a calibration written or
+        cleared but not committed is reverted to the committed one (none if NVM holds none), so
+        the unit never keeps running a calibration nobody verified and committed."""
+        committed = self.nvm.calibration or Calibration.none()
+        if bytes(self._calibration) == bytes(committed):
+            return
+        self._apply_calibration(committed)
+        _log.info(
+            "%s: central gone, uncommitted calibration reverted to %s",
+            self.name,
+            f"the committed model {committed.model}" if committed.model else "none",
+        )
+
     def report_dropped(self, n_samples: int) -> None:
         """The link could not take n samples' worth of notifications (back-pressure)."""
         if n_samples < 0:
