@@ -2,11 +2,19 @@
 
     python -m firmware_sim serve --hci tcp-server:127.0.0.1:PORT [--scenario NAME] [--seed N]
         [--units K] [--interval-ms MS] [--packets-per-event N] [--lose-notifications F]
-        [--nvm-dir DIR] [--side-channel FILE [--side-channel-max-bytes N]] [-v]
+        [--supervision-timeout-ms MS] [--nvm-dir DIR]
+        [--side-channel FILE [--side-channel-max-bytes N]] [--exit-with-stdin] [-v]
 
 Prints exactly one line on stdout, "listening on tcp-server:HOST:PORT" (with the real port when
 PORT is 0), then serves until SIGINT/SIGTERM. Logs go to stderr. A studio joins with
 `--hci tcp-client:HOST:PORT`. Units get serials 0x0A11, 0x0A12, ... and seeds N, N+1, ...
+Each unit's NVM is `--nvm-dir`/unit-SSSSSSSS.nvm (firmware_sim/nvm.py); a file there that
+cannot be used gives an uncalibrated unit (one warning), never a failed start.
+
+Start-up errors are ONE line on stderr, "python -m firmware_sim serve: error: ...", and exit
+status 2 for bad input (an unknown or malformed option or value, an --nvm-dir or
+--side-channel that is not a usable directory or file) or 1 when the emulator cannot run (the
+port is in use or cannot be bound, an unexpected failure; `-v` adds the traceback).
 
 `--side-channel FILE` (tests and benchmarks only; never over BLE) appends JSON lines: one per
 compass_data notification {"kind": "notification", "serial", "counter", "n", "produced_s",
@@ -34,21 +42,38 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
+from firmware_sim.bumble_private import DEFAULT_SUPERVISION_TIMEOUT_S
 from firmware_sim.gatt_server import EmulatedPeripheral, NotificationRecord, UnitLike
 from protocol.gatt import COMPASS_DATA
 
 logger = logging.getLogger("firmware_sim.serve")
 
 FIRST_SERIAL = 0x0A11
+PROG = "python -m firmware_sim serve"
+EXIT_CANNOT_RUN = 1
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(Exception):
+    """Bad input on the command line (exit 2, one line)."""
+
+
+class CannotRun(Exception):
+    """The emulator cannot run (exit 1, one line): the port is in use, ..."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (no usage block) and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m firmware_sim", description=__doc__.split("\n")[0]
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="python -m firmware_sim", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     serve = sub.add_parser("serve", help="serve emulated units behind a TCP HCI controller")
     serve.add_argument("--hci", required=True, help="tcp-server:HOST:PORT (PORT 0: pick one)")
     serve.add_argument("--scenario", default="static-flat", help="motion scenario of the units")
@@ -70,6 +95,13 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="FRACTION",
         help="fault injection: lose this fraction (0..1) of every unit's notifications",
     )
+    serve.add_argument(
+        "--supervision-timeout-ms",
+        type=float,
+        default=DEFAULT_SUPERVISION_TIMEOUT_S * 1000.0,
+        metavar="MS",
+        help="a unit drops a central that stopped transmitting after this long (100-32000)",
+    )
     serve.add_argument("--nvm-dir", type=Path, default=None, help="keep each unit's NVM here")
     serve.add_argument("--side-channel", type=Path, default=None, help="JSON-lines test log")
     serve.add_argument(
@@ -88,7 +120,56 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Refuse bad input before anything starts (UsageError, one line)."""
+    from firmware_sim.scenarios import SCENARIOS
+    from firmware_sim.virtual_radio import TCP_SERVER_PREFIX, parse_tcp_moniker
+
+    try:
+        _host, port = parse_tcp_moniker(args.hci, TCP_SERVER_PREFIX)
+    except ValueError as exc:
+        raise UsageError(f"--hci: {exc}") from exc
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--hci: port {port} outside 0..65535")
+    if args.scenario not in SCENARIOS:
+        raise UsageError(f"--scenario: unknown {args.scenario!r}; one of {', '.join(SCENARIOS)}")
+    checks = [
+        (1 <= args.units <= 0xFFFF, "--units must be within 1..65535"),
+        (0 <= args.seed < 2**32, "--seed must be within 0..4294967295"),
+        (
+            args.interval_ms == 0 or 7.5 <= args.interval_ms <= 4000.0,
+            "--interval-ms must be 0 (deliver at once) or within 7.5..4000 (Bluetooth's range)",
+        ),
+        (1 <= args.packets_per_event <= 64, "--packets-per-event must be within 1..64"),
+        (0.0 <= args.lose_notifications <= 1.0, "--lose-notifications must be within 0..1"),
+        (
+            100.0 <= args.supervision_timeout_ms <= 32000.0,
+            "--supervision-timeout-ms must be within 100..32000",
+        ),
+        (args.side_channel_max_bytes >= 0, "--side-channel-max-bytes must be >= 0"),
+    ]
+    for ok, message in checks:
+        if not ok:  # also False for NaN
+            raise UsageError(message)
+    if args.nvm_dir is not None:
+        _check_nvm_dir(args.nvm_dir)
+    if args.side_channel is not None and args.side_channel.is_dir():
+        raise UsageError(f"--side-channel {args.side_channel}: is a directory")
+
+
+def _check_nvm_dir(nvm_dir: Path) -> None:
+    if nvm_dir.exists() and not nvm_dir.is_dir():
+        raise UsageError(f"--nvm-dir {nvm_dir}: not a directory")
+    try:
+        nvm_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--nvm-dir {nvm_dir}: cannot create it: {exc.strerror or exc}") from exc
+    if not os.access(nvm_dir, os.W_OK | os.X_OK):
+        raise UsageError(f"--nvm-dir {nvm_dir}: not writable")
+
+
 def _make_units(args: argparse.Namespace) -> list[UnitLike]:
+    from firmware_sim.nvm import nvm_file_name
     from firmware_sim.unit import EmulatedUnit
 
     units: list[UnitLike] = []
@@ -96,8 +177,7 @@ def _make_units(args: argparse.Namespace) -> list[UnitLike]:
         serial = FIRST_SERIAL + i
         nvm_path = None
         if args.nvm_dir is not None:
-            args.nvm_dir.mkdir(parents=True, exist_ok=True)
-            nvm_path = args.nvm_dir / f"unit-{serial:08X}.nvm"
+            nvm_path = args.nvm_dir / nvm_file_name(serial)
         units.append(
             EmulatedUnit(
                 serial=serial, scenario=args.scenario, seed=args.seed + i, nvm_path=nvm_path
@@ -190,17 +270,26 @@ async def serve(args: argparse.Namespace, ready: Callable[[str], None] | None = 
     from firmware_sim.virtual_radio import serve_tcp
 
     units = _make_units(args)
-    server = await serve_tcp(
-        args.hci,
-        units,
-        interval_ms=args.interval_ms if args.interval_ms > 0 else None,
-        packets_per_event=args.packets_per_event,
-        seed=args.seed,
-    )
+    try:
+        server = await serve_tcp(
+            args.hci,
+            units,
+            interval_ms=args.interval_ms if args.interval_ms > 0 else None,
+            packets_per_event=args.packets_per_event,
+            seed=args.seed,
+            supervision_timeout_s=args.supervision_timeout_ms / 1000.0,
+        )
+    except OSError as exc:
+        raise CannotRun(f"--hci {args.hci}: cannot listen: {exc.strerror or exc}") from exc
     side: SideChannel | None = None
     try:
         if args.side_channel is not None:
-            side = SideChannel(args.side_channel, args.side_channel_max_bytes)
+            try:
+                side = SideChannel(args.side_channel, args.side_channel_max_bytes)
+            except OSError as exc:
+                raise UsageError(
+                    f"--side-channel {args.side_channel}: {exc.strerror or exc}"
+                ) from exc
             for peripheral in server.peripherals:
                 side.attach(peripheral)
         if args.lose_notifications > 0:
@@ -242,19 +331,22 @@ def _stop_at_stdin_eof(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> 
     loop.add_reader(fd, on_readable)
 
 
+def _fail(message: str, code: int) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _build_parser().parse_args(argv)
+    try:
+        args = _build_parser().parse_args(argv)
+        check_arguments(args)
+    except UsageError as exc:
+        return _fail(str(exc), EXIT_BAD_INPUT)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    if args.units < 1:
-        print("--units must be >= 1", file=sys.stderr)
-        return 2
-    if args.side_channel_max_bytes < 0:
-        print("--side-channel-max-bytes must be >= 0", file=sys.stderr)
-        return 2
 
     def ready(moniker: str) -> None:
         print(f"listening on {moniker}", flush=True)  # the one line the caller parses
@@ -262,9 +354,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with contextlib.suppress(KeyboardInterrupt):
             asyncio.run(serve(args, ready))
-    except (ValueError, KeyError, OSError) as exc:  # bad moniker or scenario, port in use
-        print(f"python -m firmware_sim serve: {exc}", file=sys.stderr)
-        return 2
+    except UsageError as exc:
+        return _fail(str(exc), EXIT_BAD_INPUT)
+    except CannotRun as exc:
+        return _fail(str(exc), EXIT_CANNOT_RUN)
+    except Exception as exc:  # one line, never a traceback (unless -v)
+        if args.verbose:
+            logger.exception("serve failed")
+        return _fail(f"{type(exc).__name__}: {exc}", EXIT_CANNOT_RUN)
     return 0
 
 

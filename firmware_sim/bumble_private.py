@@ -15,7 +15,10 @@ no air time. This module owns the replacement:
   `packets_per_event` link-layer packets (= HCI ACL fragments of at most 27 bytes) per direction
   per event. With `interval_s=None` it delivers on the next loop iteration, like LocalLink.
   It also hosts the link-level faults: per-sender notification loss, stalls and dropped
-  connections (supervision timeout).
+  connections (supervision timeout), and the supervision timeout itself: when the host behind a
+  controller goes away or resets it (`lose_host`, also on HCI Reset), that controller forgets
+  its connections at once and stops transmitting, so each peer's side ends `supervision_timeout_s`
+  later with reason 0x08, as on air; a stall that outlasts the timeout drops the link the same way.
 - small accessors for what the GATT server and the TCP server need from private state
   (`acl_backlog_packets`, `drop_all_connections`, `reset_controller_state`).
 
@@ -29,7 +32,6 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import contextlib
 import dataclasses
 import logging
 import math
@@ -40,7 +42,6 @@ from bumble import core, hci
 from bumble.att import ATT_CID, Opcode
 from bumble.device import Device
 from bumble.link import LocalLink
-from bumble.transport import Transport
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +53,12 @@ DEFAULT_PACKETS_PER_EVENT = 6
 
 SUPERVISION_TIMEOUT_REASON = hci.HCI_CONNECTION_TIMEOUT_ERROR
 """HCI reason reported to both hosts when the link drops (as after a supervision timeout)."""
+
+DEFAULT_SUPERVISION_TIMEOUT_S = 2.0
+"""How long a peripheral keeps a connection whose central stopped transmitting (Bluetooth Core
+Vol 6 Part B 4.5.2 allows 0.1..32 s; phones and BlueZ use 2-6 s)."""
+
+SUPERVISION_TIMEOUT_RANGE_S = (0.1, 32.0)
 
 _L2CAP_HEADER_BYTES = 4  # Bluetooth Core Vol 3 Part A 3.1: length (2) + CID (2)
 
@@ -167,6 +174,25 @@ class TimedController(bumble_controller.Controller):
         )
         return hci.HCI_StatusReturnParameters(hci.HCI_ErrorCode.SUCCESS)
 
+    def on_hci_reset_command(
+        self, command: hci.HCI_Reset_Command
+    ) -> hci.HCI_StatusReturnParameters:
+        """HCI Reset as a real controller does it (Core Vol 4 Part E 7.3.2): its links end
+        without LL_TERMINATE_IND (the peers see a supervision timeout) and scanning, advertising
+        and a pending connection are forgotten. Bumble's virtual controller keeps them, so a
+        host that restarts on the same transport found its units still "connected"."""
+        lost = self.timed_link.lose_host(self)
+        if lost:
+            logger.info("%s: HCI Reset ends %d connection(s)", self.name, lost)
+        reset_controller_state(self)
+        return super().on_hci_reset_command(command)
+
+    def forget_connection(self, peer_address: hci.Address) -> bumble_controller.Connection | None:
+        """Drop the connection to `peer_address` without telling the host (it is gone)."""
+        self._fragments_by_peer.pop(peer_address, None)
+        self.timed_link.discard(self, peer_address)
+        return self.le_connections.pop(peer_address, None)
+
     def on_le_disconnected(self, connection: bumble_controller.Connection, reason: int) -> None:
         self._fragments_by_peer.pop(connection.peer_address, None)
         self.timed_link.discard(self, connection.peer_address)
@@ -182,14 +208,19 @@ class TimedLink(LocalLink):
         interval_s: float | None = None,
         packets_per_event: int = DEFAULT_PACKETS_PER_EVENT,
         seed: int = 0,
+        supervision_timeout_s: float = DEFAULT_SUPERVISION_TIMEOUT_S,
     ) -> None:
         super().__init__()
         if interval_s is not None and interval_s <= 0:
             raise ValueError("interval_s must be positive or None")
         if packets_per_event < 1:
             raise ValueError("packets_per_event must be >= 1")
+        low, high = SUPERVISION_TIMEOUT_RANGE_S
+        if not low <= supervision_timeout_s <= high:
+            raise ValueError(f"supervision timeout must be within {low:g}..{high:g} s")
         self.interval_s = interval_s
         self.packets_per_event = packets_per_event
+        self.supervision_timeout_s = supervision_timeout_s
         self.stats = LinkStats()
         self._rng = random.Random(seed)
         self._queues: dict[tuple[TimedController, hci.Address], collections.deque[_QueuedPdu]] = {}
@@ -213,7 +244,52 @@ class TimedLink(LocalLink):
         """Nothing moves to or from `controller` for `duration_s` (radio blocked)."""
         loop = asyncio.get_running_loop()
         self._stalled_until_s[controller] = loop.time() + duration_s
+        if duration_s >= self.supervision_timeout_s:
+            loop.call_later(self.supervision_timeout_s, self._stall_timed_out, controller)
         self._reschedule()
+
+    def _stall_timed_out(self, controller: TimedController) -> None:
+        if self._is_stalled(controller, asyncio.get_running_loop().time()):
+            for peer_address in list(controller.le_connections):
+                logger.info("%s: stalled past the supervision timeout", controller.name)
+                self.drop_connection(controller, peer_address)
+
+    def lose_host(self, controller: TimedController) -> int:
+        """The host behind `controller` went away or reset it: its radio stops transmitting.
+
+        The controller forgets its LE connections at once (no event: its host is gone); each
+        peer keeps its side until `supervision_timeout_s` passes, then its host gets a
+        Disconnection Complete with reason 0x08 (connection timeout), as on air. Meanwhile
+        nothing the peer sends is acknowledged. Returns the number of connections lost.
+        """
+        loop = asyncio.get_running_loop()
+        lost = 0
+        for peer_address in list(controller.le_connections):
+            connection = controller.forget_connection(peer_address)
+            if connection is None:
+                continue
+            lost += 1
+            peer = self.find_le_controller(peer_address)
+            if not isinstance(peer, TimedController) or peer is controller:
+                continue
+            peer_connection = peer.le_connections.get(connection.self_address)
+            if peer_connection is not None:
+                loop.call_later(
+                    self.supervision_timeout_s,
+                    self._supervision_timed_out,
+                    peer,
+                    connection.self_address,
+                    peer_connection.handle,
+                )
+        return lost
+
+    def _supervision_timed_out(
+        self, controller: TimedController, peer_address: hci.Address, handle: int
+    ) -> None:
+        connection = controller.le_connections.get(peer_address)
+        if connection is not None and connection.handle == handle:
+            logger.info("%s: supervision timeout on the link to %s", controller.name, peer_address)
+            controller.on_le_disconnected(connection, SUPERVISION_TIMEOUT_REASON)
 
     def drop_connection(
         self,
@@ -289,6 +365,15 @@ class TimedLink(LocalLink):
     def _is_stale(item: _QueuedPdu) -> bool:
         return item.sender.connection_handle_to(item.destination) != item.connection_handle
 
+    def _is_orphaned(self, item: _QueuedPdu) -> bool:
+        """The receiving side forgot the connection (its host is gone): nothing is received or
+        acknowledged until the sender's supervision timeout ends the link."""
+        destination = self.find_le_controller(item.destination)
+        return (
+            isinstance(destination, TimedController)
+            and item.source_address not in destination.le_connections
+        )
+
     # ------------------------------------------------------------ scheduling
     def _is_stalled(self, controller: TimedController, now_s: float) -> bool:
         until = self._stalled_until_s.get(controller)
@@ -315,8 +400,10 @@ class TimedLink(LocalLink):
         loop = asyncio.get_running_loop()
         now = loop.time()
         not_before = now
-        heads = [q[0] for q in self._queues.values() if q]
-        if heads and all(self._pair_stalled(h, now) for h in heads):
+        heads = [q[0] for q in self._queues.values() if q and not self._is_orphaned(q[0])]
+        if not heads:
+            return  # only orphaned queues: they wait for the supervision timeout
+        if all(self._pair_stalled(h, now) for h in heads):
             not_before = min(
                 max(
                     self._stalled_until_s.get(h.sender, now),
@@ -343,7 +430,7 @@ class TimedLink(LocalLink):
         cap = self.packets_per_event if self.interval_s is not None else unlimited
         completed: collections.Counter[tuple[TimedController, int]] = collections.Counter()
         for key, queue in list(self._queues.items()):
-            if not queue or self._pair_stalled(queue[0], now):
+            if not queue or self._pair_stalled(queue[0], now) or self._is_orphaned(queue[0]):
                 continue
             budget = cap
             while queue and budget > 0:
@@ -403,25 +490,6 @@ def drop_all_connections(
         if controller.timed_link.drop_connection(controller, peer_address, reason):
             count += 1
     return count
-
-
-def tcp_server_has_client(transport: Transport) -> bool:
-    """True while a client is connected to a Bumble `tcp-server:` transport."""
-    return getattr(transport.sink, "transport", None) is not None
-
-
-async def close_tcp_server(transport: Transport) -> None:
-    """Close a Bumble `tcp-server:` transport for good: the client connection and the listening
-    socket (Bumble's Transport.close leaves both open)."""
-    client = getattr(transport.sink, "transport", None)
-    if client is not None:
-        client.close()
-    server = getattr(transport, "server", None)
-    if server is not None:
-        server.close()
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(server.wait_closed(), 1.0)
-    await transport.close()
 
 
 def reset_controller_state(controller: bumble_controller.Controller) -> None:

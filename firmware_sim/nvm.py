@@ -1,31 +1,59 @@
 """The emulated unit's non-volatile memory: the committed calibration.
 
 Owns `Nvm`: a tiny key store for the one thing the unit keeps across power cycles, the
-calibration committed with `compass_command` COMMIT. Stored as the protocol's own 48-byte
-calibration value (CRC included) inside a small versioned JSON document, so a file written by
-one emulator run is read by the next (`EmulatedUnit(nvm_path=...)`). Without a path it lives in
-memory only. Writes are atomic (temporary file + rename). Synchronous, the unit's thread.
+calibration committed with `compass_command` COMMIT. Without a path it lives in memory only.
+Synchronous, on the unit's thread (the serve process's asyncio loop).
+
+File (`nvm_file_name(serial)` = `unit-SSSSSSSS.nvm`, the serial in 8 upper-case hex digits, in
+`serve --nvm-dir`): a small JSON document
+`{"format": 2, "serial": N, "calibration": "<96 hex digits or null>", "crc32": "xxxxxxxx"}`,
+the calibration being the protocol's own 48-byte value (with its CRC-16, PROTOCOL.md section 9)
+and `crc32` the zlib CRC-32 of `json.dumps([format, serial, calibration])`. Format 1 (the same
+without `crc32`, written by earlier emulators) is still read; the next COMMIT rewrites it as
+format 2.
+
+- Writes are atomic and durable, as a unit's flash page swap is: a temporary file in the same
+  directory, written, flushed and fsync'ed, renamed over the old one, then the directory
+  fsync'ed, so a power cut leaves the old file or the new one, never a mixture.
+- Loading never kills the unit: a missing file is an empty NVM; a file that cannot be used
+  (unreadable, empty, truncated, not JSON, wrong format, bad CRC-32, a calibration the protocol
+  refuses) gives an empty NVM too, with `load_error` saying why (one warning in the log). The
+  unit then starts uncalibrated and sets status flag bit 5 until a COMMIT succeeds.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import tempfile
+import zlib
 from pathlib import Path
 
 from protocol import Calibration, ProtocolError
 
-__all__ = ["NVM_FORMAT_VERSION", "Nvm", "NvmError"]
+__all__ = ["NVM_FORMAT_VERSION", "Nvm", "NvmError", "nvm_file_name"]
 
 _log = logging.getLogger(__name__)
 
-NVM_FORMAT_VERSION = 1
+NVM_FORMAT_VERSION = 2
+_READABLE_FORMATS = (1, 2)
+_MAX_FILE_BYTES = 64 * 1024  # a valid file is about 200 bytes
+
+
+def nvm_file_name(serial: int) -> str:
+    """The NVM file name of unit `serial`: `unit-SSSSSSSS.nvm` (8 upper-case hex digits)."""
+    return f"unit-{serial:08X}.nvm"
 
 
 class NvmError(RuntimeError):
     """The NVM file exists but cannot be used (unreadable, wrong format, bad CRC)."""
+
+
+def _crc32(fmt: object, serial: object, calibration: object) -> str:
+    body = json.dumps([fmt, serial, calibration], separators=(",", ":"))
+    return f"{zlib.crc32(body.encode('ascii')):08x}"
 
 
 class Nvm:
@@ -36,24 +64,43 @@ class Nvm:
         self.serial = serial
         self._calibration: Calibration | None = None
         self.writes = 0
-        if self.path is not None and self.path.exists():
-            self._calibration = self._read_file(self.path)
+        self.load_error: str | None = None
+        """Why the file found at start-up could not be used (None: it could, or none)."""
+        if self.path is not None:
+            try:
+                self._calibration = self._load(self.path)
+            except NvmError as exc:
+                self.load_error = str(exc)
+                _log.warning("%s; the unit starts uncalibrated", exc)
 
-    def _read_file(self, path: Path) -> Calibration | None:
+    def _load(self, path: Path) -> Calibration | None:
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise NvmError(f"NVM file {path}: {exc}") from exc
-        if not isinstance(doc, dict) or doc.get("format") != NVM_FORMAT_VERSION:
-            raise NvmError(f"NVM file {path}: not an Oloni NVM file of format {NVM_FORMAT_VERSION}")
-        if doc.get("serial") != self.serial:
+            with path.open("rb") as fh:
+                data = fh.read(_MAX_FILE_BYTES + 1)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise NvmError(f"NVM file {path}: cannot be read: {exc.strerror or exc}") from exc
+        if not data.strip():
+            raise NvmError(f"NVM file {path}: empty")
+        if len(data) > _MAX_FILE_BYTES:
+            raise NvmError(f"NVM file {path}: larger than {_MAX_FILE_BYTES} bytes")
+        try:
+            doc = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise NvmError(f"NVM file {path}: truncated or corrupt ({exc})") from exc
+        return self._decode(path, doc)
+
+    def _decode(self, path: Path, doc: object) -> Calibration | None:
+        if not isinstance(doc, dict) or doc.get("format") not in _READABLE_FORMATS:
+            raise NvmError(f"NVM file {path}: not an Oloni NVM file of format 1 or 2")
+        fmt, serial, raw = doc.get("format"), doc.get("serial"), doc.get("calibration")
+        if fmt == 2 and doc.get("crc32") != _crc32(fmt, serial, raw):
+            raise NvmError(f"NVM file {path}: CRC-32 mismatch (corrupt)")
+        if serial != self.serial:
             _log.warning(
-                "NVM file %s belongs to serial %r, this unit is 0x%X",
-                path,
-                doc.get("serial"),
-                self.serial,
+                "NVM file %s belongs to serial %r, this unit is 0x%X", path, serial, self.serial
             )
-        raw = doc.get("calibration")
         if raw is None:
             return None
         try:
@@ -69,27 +116,50 @@ class Nvm:
 
     def store(self, calibration: Calibration | None) -> None:
         """Commit `calibration` (None or model 0: erase). OSError if the file cannot be
-        written; the stored calibration is then unchanged."""
+        written; the stored calibration (and the file) are then unchanged."""
         cal = None if calibration is None or calibration.model == 0 else calibration
-        if self.path is None:
-            self._calibration = cal
-            self.writes += 1
-            return
-        doc = {
-            "format": NVM_FORMAT_VERSION,
-            "serial": self.serial,
-            "calibration": bytes(cal).hex() if cal is not None else None,
-        }
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=self.path.name, suffix=".tmp", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                json.dump(doc, fh, indent=2)
-                fh.write("\n")
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        if self.path is not None:
+            raw = bytes(cal).hex() if cal is not None else None
+            doc = {
+                "format": NVM_FORMAT_VERSION,
+                "serial": self.serial,
+                "calibration": raw,
+                "crc32": _crc32(NVM_FORMAT_VERSION, self.serial, raw),
+            }
+            _write_durably(self.path, (json.dumps(doc, indent=2) + "\n").encode("ascii"))
+            _log.info("NVM %s: calibration %s", self.path, "stored" if cal else "erased")
         self._calibration = cal  # only once the file holds it
+        self.load_error = None
         self.writes += 1
-        _log.info("NVM %s: calibration %s", self.path, "stored" if cal else "erased")
+
+
+def _write_durably(path: Path, data: bytes) -> None:
+    """Replace `path` by `data` atomically: temporary file in the same directory, fsync,
+    rename, fsync of the directory (POSIX; where a directory cannot be opened, e.g. Windows,
+    the rename alone)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_directory(path.parent)
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        dir_fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # not possible on this platform: the rename is still atomic
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)

@@ -520,6 +520,8 @@ class EmulatedUnit:
             flags |= StatusFlags.CALIBRATION_IN_NVM
         if bytes(self._calibration) != bytes(nvm_cal or Calibration.none()):
             flags |= StatusFlags.CALIBRATION_UNCOMMITTED
+        if self.nvm.load_error is not None:
+            flags |= StatusFlags.NVM_ERROR  # NVM unreadable at power-on; cleared by a COMMIT
         has_fit = d.calibration_state in (
             FwCalibrationState.RUNTIME,
             FwCalibrationState.STORED_AND_RUNTIME,

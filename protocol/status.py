@@ -54,16 +54,17 @@ class CalibrationState(enum.IntEnum):
 
 
 class StatusFlags(enum.IntFlag):
-    """compass_status flags (bits 5-15 reserved, 0)."""
+    """compass_status flags (bits 6-15 reserved, 0)."""
 
     SATURATION = 0x0001  # a saturated magnetometer or accelerometer sample since start
     INTERFERENCE = 0x0002  # field magnitude or dip far from the calibrated field
     BUFFER_FILLING = 0x0004  # no fit yet: too few buffer cells, or not turned over every way
     CALIBRATION_IN_NVM = 0x0008  # a calibration is stored in non-volatile memory
     CALIBRATION_UNCOMMITTED = 0x0010  # a written calibration is not yet committed
+    NVM_ERROR = 0x0020  # NVM unreadable at start-up: started uncalibrated, until a COMMIT
 
 
-_STATUS_FLAGS_ALL = 0x001F
+_STATUS_FLAGS_ALL = 0x003F
 _STATUS_STRUCT = struct.Struct("<B3BIBBBBHHHHII")
 
 
@@ -133,7 +134,7 @@ class Status:
         flags = check_int("flags", int(self.flags), 0, U16_MAX)
         if flags & ~_STATUS_FLAGS_ALL:
             raise ProtocolError(
-                ErrorKind.RESERVED, f"status flags {flags:#06x} set reserved bits 5-15"
+                ErrorKind.RESERVED, f"status flags {flags:#06x} set reserved bits 6-15"
             )
         object.__setattr__(self, "flags", StatusFlags(flags))
         object.__setattr__(
@@ -193,4 +194,4 @@ class Status:
 
 
 def _bad_flags(flags: int) -> StatusFlags:
-    raise ProtocolError(ErrorKind.RESERVED, f"status flags {flags:#06x} set reserved bits 5-15")
+    raise ProtocolError(ErrorKind.RESERVED, f"status flags {flags:#06x} set reserved bits 6-15")

@@ -10,7 +10,6 @@ import asyncio
 import dataclasses
 import inspect
 import itertools
-import socket
 
 import bleak
 import bumble
@@ -18,7 +17,6 @@ import pytest
 from bleak.backends.client import BaseBleakClient
 from bleak.backends.scanner import BaseBleakScanner
 from bumble import controller, hci, host, link
-from bumble.transport.tcp_server import open_tcp_server_transport_with_socket
 
 from firmware_sim import bumble_private
 from firmware_sim.bumble_private import TimedController, TimedLink, acl_backlog_packets
@@ -145,25 +143,52 @@ async def test_timed_link_holds_completions_until_the_event() -> None:
     await connection.disconnect()
 
 
-async def test_tcp_server_sink_exposes_its_client() -> None:
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    sock.setblocking(False)
-    transport = await open_tcp_server_transport_with_socket(sock)
-    try:
-        assert hasattr(transport.sink, "transport"), "tcp-server sink lost its .transport"
-        assert hasattr(transport, "server"), "tcp-server transport lost its .server"
-        assert not bumble_private.tcp_server_has_client(transport)
-        port = sock.getsockname()[1]
-        reader, writer = await asyncio.open_connection("127.0.0.1", port)
-        await asyncio.sleep(0.05)
-        assert bumble_private.tcp_server_has_client(transport)
-    finally:
-        await bumble_private.close_tcp_server(transport)
-    assert await reader.read() == b""  # the client connection was closed
-    writer.close()
-    with pytest.raises(OSError):
-        await asyncio.open_connection("127.0.0.1", port)  # and the listening socket
+def test_reset_handler_is_the_one_bumble_dispatches() -> None:
+    """TimedController.on_hci_reset_command overrides the handler Bumble's controller looks up
+    by the command's name; if Bumble's own reset started clearing state, re-check it."""
+    reset = controller.Controller.on_hci_reset_command
+    assert _params(reset) == ["self", "_command"]
+    assert "le_connections" not in inspect.getsource(reset)
+    assert hci.HCI_Reset_Command.name == "HCI_RESET_COMMAND"
+    dispatch = inspect.getsource(controller.Controller.on_hci_command_packet)
+    assert "handler_name = f'on_{command.name.lower()}'" in dispatch
+
+
+async def test_lose_host_ends_the_peer_side_at_the_supervision_timeout() -> None:
+    """Functional pin: the lost side forgets at once, the peer's host hears 0x08 only later."""
+    from bumble.device import Device
+    from bumble.host import Host
+    from bumble.transport.common import AsyncPipeSink
+
+    timed = TimedLink(interval_s=None, supervision_timeout_s=0.3)
+    a = TimedController("a", link=timed)
+    b = TimedController("b", link=timed)
+    dev_a = Device(
+        name="a", address=hci.Address("C3:00:00:00:00:0A"), host=Host(a, AsyncPipeSink(a))
+    )
+    dev_b = Device(
+        name="b", address=hci.Address("C3:00:00:00:00:0B"), host=Host(b, AsyncPipeSink(b))
+    )
+    await dev_a.power_on()
+    await dev_b.power_on()
+    await dev_b.start_advertising(advertising_interval_min=20.0)
+    await dev_a.connect(dev_b.random_address, timeout=5.0)
+    reasons: list[int] = []
+    for _ in range(100):
+        if b.le_connections:
+            break
+        await asyncio.sleep(0.01)
+    peripheral_side = next(iter(dev_b.connections.values()))
+    peripheral_side.on("disconnection", reasons.append)
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    assert timed.lose_host(a) == 1
+    assert not a.le_connections and b.le_connections  # a forgot, b still holds its side
+    while not reasons and loop.time() - t0 < 5.0:
+        await asyncio.sleep(0.01)
+    assert reasons == [bumble_private.SUPERVISION_TIMEOUT_REASON]
+    assert loop.time() - t0 >= 0.3  # not before the supervision timeout
+    assert not b.le_connections
 
 
 def test_att_helpers() -> None:
