@@ -290,7 +290,32 @@ def bench_c_sizes() -> list[Row]:
     ]
 
 
+def bench_studio(soak_s: float) -> list[Row]:
+    """The studio's soak in the free-core and busy-core conditions (scripts/bench_studio.py)."""
+    proc, _ = run(
+        [sys.executable, str(REPO / "scripts" / "bench_studio.py"), "--seconds", f"{soak_s:g}"],
+        timeout_s=4 * soak_s + 300,
+    )
+    rows = []
+    for line in proc.stdout.splitlines():
+        result = json.loads(line)
+        condition, goals = result["condition"], result["goals"]
+        label = "free core" if condition == "free" else "core shared with a busy process"
+        command = f"bash scripts/bench.sh --only studio  # {result['command']}"
+        for key in (
+            "fps", "frame_ms_p50", "frame_ms_p99", "loop_lag_ms_p99", "cpu_pct", "received",
+            "lost", "gatt_read_ms_p50", "gatt_read_ms_max", "min_window_px", "writeback_ms",
+        ):  # fmt: skip
+            if key in result:
+                rows.append(
+                    Row(f"studio soak {soak_s:g} s at 200 Hz raw, {label}: {key}",
+                        str(result[key]), goals.get(key, ""), command)
+                )  # fmt: skip
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
+    "studio": lambda _tmp, a: bench_studio(a.soak_s),
     "replay": lambda tmp, _a: bench_replay(tmp),
     "stream": lambda tmp, a: bench_stream_in_process(tmp, a.stream_s),
     "tcp": lambda tmp, a: bench_stream_tcp(tmp, a.stream_s),
@@ -305,6 +330,7 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--stream-s", type=float, default=60.0, help="stream length (s)")
     parser.add_argument("--seeds", type=int, default=5, help="figure-eight seeds")
+    parser.add_argument("--soak-s", type=float, default=40.0, help="studio soak length (s)")
     args = parser.parse_args()
     rows: list[Row] = []
     with tempfile.TemporaryDirectory(prefix="compass-bench-") as tmp:
