@@ -156,9 +156,12 @@ class Link:
         packet_produced_s: Callable[[int], float | None] | None = None,
         emulated: Any = None,
         exit_status: Callable[[], int | None] | None = None,
+        process_id: int | None = None,
     ) -> None:
         self.spec = spec
         self._exit_status = exit_status
+        #: the process serving this link (the emulator's `serve`), where there is one
+        self.process_id = process_id
         self._scanner_kwargs = scanner_kwargs
         self._client_kwargs = client_kwargs
         self._packet_produced_s = packet_produced_s
@@ -494,6 +497,7 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 kwargs.client,
                 packet_produced_s=clock.produced_s,
                 exit_status=lambda: process.returncode,
+                process_id=process.pid,
             )
         finally:
             if moniker is not None:

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Shared set-up for scripts/test.sh and scripts/studio.sh: Debian packages, a virtual
 # environment in .venv and an editable install of the package (which compiles the C module).
-# Safe to run again: each step is skipped when already done.
+# Safe to run again: each step is skipped when already done; when nothing the install depends
+# on changed since the last run (a stamp in .venv), it returns at once. Messages go to stderr,
+# so a command's own output (compass-studio --soak --json) stays clean on stdout.
 set -euo pipefail
+exec 3>&1 1>&2
 cd "$(dirname "$0")/.."
 
 # Debian packages: Qt's xcb plugin and Xvfb (GUI tests and screenshots), the Cortex-M4F
@@ -26,9 +29,21 @@ if [ "${#missing[@]}" -gt 0 ]; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
+# What the editable install depends on: the package metadata, the build and the C sources.
+stamp_of() { cat pyproject.toml setup.py firmware_sim/c/*.c firmware_sim/c/*.h | sha256sum; }
+STAMP=.venv/.bootstrap-stamp
+if [ -x .venv/bin/python ] && [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$(stamp_of)" ]; then
+    exit 0
+fi
 PYTHON=${PYTHON:-python3.11}
 command -v "$PYTHON" >/dev/null || PYTHON=python3
-[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+if [ ! -x .venv/bin/python ]; then
+    echo "creating the virtual environment in .venv"
+    "$PYTHON" -m venv .venv
+fi
+echo "installing Compass Studio and its dependencies into .venv (the first time: a few minutes)"
 .venv/bin/python -m pip install -q --upgrade pip
 # Editable install: the build compiles firmware_sim/c into firmware_sim/_compass_native*.so.
 .venv/bin/python -m pip install -q -e ".[dev]"
+stamp_of > "$STAMP"
+echo "set-up done"

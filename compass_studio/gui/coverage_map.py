@@ -54,7 +54,7 @@ class CoverageMap(QWidget):
             plot = self.graphics.addPlot(
                 row=0,
                 col=col,
-                title="+Z half (seen from above)" if upper else "−Z half (from below)",
+                title="+Z half, from above" if upper else "−Z half, from below",
             )
             plot.setAspectLocked(True)
             plot.hideAxis("left")

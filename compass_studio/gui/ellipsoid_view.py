@@ -95,7 +95,7 @@ class EllipsoidView(QWidget):
         self._cal: np.ndarray | None = None
         for col, (i, j) in enumerate(PROJECTIONS):
             a, b = theme.AXIS_NAMES[i], theme.AXIS_NAMES[j]
-            raw = self.graphics.addPlot(row=0, col=col, title=f"raw Br, {a}{b} plane")
+            raw = self.graphics.addPlot(row=0, col=col, title=f"raw Br, {a}{b}")
             theme.style_plot(raw, f"B{b.lower()}", "µT", f"B{a.lower()}", "µT")
             raw.setAspectLocked(True)
             self.raw_points.append(
@@ -116,7 +116,7 @@ class EllipsoidView(QWidget):
                     symbolBrush=None,
                 )
             )
-            cal = self.graphics.addPlot(row=1, col=col, title=f"calibrated Bc, {a}{b} plane")
+            cal = self.graphics.addPlot(row=1, col=col, title=f"calibrated Bc, {a}{b}")
             theme.style_plot(cal, f"B{b.lower()}", "µT", f"B{a.lower()}", "µT")
             cal.setAspectLocked(True)
             self.circles.append(

@@ -47,7 +47,7 @@ from compass_studio.gui.raw_plot import RawAxesPlot
 from compass_studio.gui.site_panel import SitePanel
 from compass_studio.gui.status_bar import StudioStatusBar
 from compass_studio.gui.stream_controls import StreamControls
-from compass_studio.link_health import link_health
+from compass_studio.link_health import LinkCondition, link_health
 from compass_studio.session import StreamConfig
 from protocol import Status, StatusFlags
 
@@ -57,8 +57,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 #: minimum widths of the side columns: with the centre they fit a 1366 px wide laptop screen
-LEFT_COLUMN_PX = 280
-RIGHT_COLUMN_PX = 360
+LEFT_COLUMN_PX = 310
+RIGHT_COLUMN_PX = 430
 TAB_RAW, TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_3D = 0, 1, 2, 3
 
 
@@ -165,6 +165,7 @@ class MainWindow(QMainWindow):
         self.timer.start()
         self.ticks = 0
         self.disconnect_question: QMessageBox | None = None
+        self._shown_condition: LinkCondition | None = None
 
     # ------------------------------------------------------------------ wiring
 
@@ -314,6 +315,9 @@ class MainWindow(QMainWindow):
             c.pump()
             session = c.session
             health = link_health(session, c.loop_time())
+            if health.condition is not self._shown_condition:  # e.g. streaming -> reconnecting
+                self._shown_condition = health.condition
+                self._on_state_changed("")
             self.link_banner.show_health(health)
             self.heading_plot.show_health(health)
             snapshot = c.calibrator.snapshot

@@ -16,6 +16,8 @@ import argparse
 import asyncio
 import json
 import logging
+import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-gl", action="store_true", help="leave the 3D view out")
     parser.add_argument(
         "--in-process", action="store_true", help="emulated unit on the GUI thread (comparison)"
+    )
+    parser.add_argument(
+        "--link-lost",
+        action="store_true",
+        help="kill the emulator process after --seconds and grab the link-lost banner",
     )
     return parser.parse_args(argv)
 
@@ -61,6 +68,8 @@ async def _shoot(args: argparse.Namespace) -> dict[str, Any]:
     try:
         await window.start_up()
         await asyncio.sleep(args.seconds)
+        if args.link_lost:
+            await _lose_link(window)
         await asyncio.sleep(0.3)  # let the display timer draw once more
         args.out.parent.mkdir(parents=True, exist_ok=True)
         image = window.grab().toImage()
@@ -94,6 +103,19 @@ async def _shoot(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         await window.controller.close()
         window.close()
+
+
+async def _lose_link(window: Any) -> None:
+    """Kill the emulator process (as a crash would) and wait for the banner to show."""
+    link = window.controller.link
+    if link is None or link.process_id is None:
+        raise SystemExit("--link-lost needs the emulated unit in its own process")
+    os.kill(link.process_id, signal.SIGKILL)
+    for _ in range(100):
+        await asyncio.sleep(0.05)
+        if window.link_banner.isVisible():
+            return
+    raise SystemExit("the link-lost banner did not appear within 5 s")
 
 
 def main(argv: list[str] | None = None) -> int:
