@@ -47,9 +47,16 @@ class LinkHealth:
         return self.condition in (LinkCondition.RECONNECTING, LinkCondition.LOST)
 
     def stale_text(self) -> str:
-        """'no data for 12 s' (or '' when the data is fresh or there never was any)."""
-        if self.data_fresh or not math.isfinite(self.data_age_s):
+        """Why the values shown are not live ('no data for 12 s', 'not streaming', ...);
+        '' when they are."""
+        if self.data_fresh:
             return ""
+        if self.condition is LinkCondition.NONE:
+            return "not connected"
+        if self.condition is LinkCondition.IDLE:
+            return "not streaming"
+        if not math.isfinite(self.data_age_s):
+            return "no data yet" if self.condition is LinkCondition.STALE else "link lost"
         return f"no data for {self.data_age_s:.0f} s"
 
     def banner_text(self) -> str:

@@ -58,6 +58,8 @@ class StudioStatusBar(QStatusBar):
         session = controller.session
         if session is None:
             self.rate.setText("rate n/a")
+            self.counts.setText("not connected")
+            self.latency.setText("latency n/a")
             return
         stats = session.stats()
         asked = session.config.rate_hz if session.config else None
