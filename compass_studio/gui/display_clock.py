@@ -36,6 +36,7 @@ class DisplayClock(QObject):
         self._frame_end.setInterval(0)
         self._frame_end.timeout.connect(self._frame_done)
         self._tick_start_s = 0.0
+        self._due_s = 0.0  # perf_counter time the next tick is due (0: not started)
         self._running = False
         self.ticks = 0
         #: seconds from each tick's start to the end of what it caused (paints included)
@@ -55,10 +56,13 @@ class DisplayClock(QObject):
 
     def stop(self) -> None:
         self._running = False
+        self._due_s = 0.0
         self._tick_timer.stop()
 
     def _tick(self) -> None:
         self._tick_start_s = time.perf_counter()
+        if self._due_s == 0.0:
+            self._due_s = self._tick_start_s
         self.ticks += 1
         try:
             self._on_tick()
@@ -71,5 +75,8 @@ class DisplayClock(QObject):
         for listener in self.frame_listeners:
             listener()
         if self._running:
-            wait_s = max(self.period_s - frame_s, MIN_IDLE_S)
-            self._tick_timer.start(round(wait_s * 1000))
+            # ticks keep to a fixed schedule while frames are short; a long frame moves the
+            # schedule (no catching up: missed ticks are skipped, never run back to back)
+            now_s = time.perf_counter()
+            self._due_s = max(self._due_s + self.period_s, now_s + MIN_IDLE_S)
+            self._tick_timer.start(max(0, round((self._due_s - now_s) * 1000)))
