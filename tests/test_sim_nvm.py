@@ -187,23 +187,23 @@ def test_format_1_files_of_earlier_emulators_are_read_and_migrated(tmp_path: Pat
 def test_serve_comes_up_with_a_corrupt_nvm_file(tmp_path: Path, how: str) -> None:
     path = _committed_file(tmp_path)
     _damage(path, how)
-    proc = subprocess.Popen(
+    with subprocess.Popen(  # closes the pipes on the way out (warnings are errors)
         [sys.executable, "-m", "firmware_sim", "serve", "--hci", "tcp-server:127.0.0.1:0",
          "--nvm-dir", str(tmp_path), "--exit-with-stdin"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout is not None and proc.stdin is not None
-        line = proc.stdout.readline()
-        assert line.startswith("listening on tcp-server:127.0.0.1:"), line
-        proc.stdin.close()
-        assert proc.wait(timeout=30) == 0
-        assert proc.stderr is not None
-        err = proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    ) as proc:  # fmt: skip
+        try:
+            assert proc.stdout is not None and proc.stdin is not None
+            line = proc.stdout.readline()
+            assert line.startswith("listening on tcp-server:127.0.0.1:"), line
+            proc.stdin.close()
+            assert proc.wait(timeout=30) == 0
+            assert proc.stderr is not None
+            err = proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     nvm_lines = [ln for ln in err.splitlines() if "NVM file" in ln]
     assert len(nvm_lines) == 1 and "uncalibrated" in nvm_lines[0], err
     assert "Traceback" not in err

@@ -87,6 +87,7 @@ class GuiWatchdog:
             timer.join()
 
 
+@pytest.hookimpl(optionalhook=True)  # `-p no:timeout` switches deadlines off altogether
 def pytest_timeout_set_timer(item: pytest.Item, settings: pytest_timeout.Settings) -> bool | None:
     """tests/gui: the two-step watchdog; elsewhere pytest-timeout's own timer."""
     if settings.method != "signal" or GUI_TESTS not in item.path.resolve().parents:
