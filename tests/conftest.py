@@ -3,11 +3,16 @@
 - `--slow` runs tests marked `slow` (soak, 60 s streams, big fuzz budgets).
 - `--hardware` runs tests marked `hardware` (a real Bluetooth adapter and an Oloni unit).
 Skipped tests are reported as skipped with the reason, never counted as passed.
+
+Every test has a deadline (`timeout` in pyproject.toml, pytest-timeout); the GUI tests under
+qasync get the watchdog of tests/support/timeouts.py, loaded here.
 """
 
 from __future__ import annotations
 
 import pytest
+
+pytest_plugins = ["tests.support.timeouts"]
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
