@@ -27,8 +27,6 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import least_squares
-
 from compass_studio.calibration.model import (
     FitModel,
     FitResult,
@@ -137,6 +135,11 @@ def _quadric_parts(p: FloatArray, diagonal: bool) -> tuple[FloatArray, FloatArra
 def _algebraic_quadric(u: FloatArray, diagonal: bool) -> tuple[FloatArray, FloatArray]:
     """Eigenvector fit of the quadric; returns V and M = W^-1 / B (symmetric, M^2 = A)."""
     p, _ = _smallest_eigenvector(_design_matrix(u, diagonal))
+    return _quadric_solution(p, diagonal)
+
+
+def _quadric_solution(p: FloatArray, diagonal: bool) -> tuple[FloatArray, FloatArray]:
+    """V and M = W^-1 / B of the quadric with coefficients `p` (any scale or sign)."""
     a, b, c = _quadric_parts(p, diagonal)
     if np.trace(a) < 0:
         a, b, c = -a, -b, -c
@@ -189,6 +192,8 @@ def _refine(
     def residuals(x: FloatArray) -> FloatArray:
         v, m = _unpack(x, model)
         return _radial_residuals(u, v, m)
+
+    from scipy.optimize import least_squares  # lazy: scipy costs seconds to import
 
     before = float(np.sum(residuals(x0) ** 2))
     try:

@@ -36,6 +36,7 @@ from compass_studio.calibration.expected import ExpectedField
 from compass_studio.calibration.model import QualityReport, Verdict
 from compass_studio.calibration.quality import DEFAULT_GATES, Gates
 from compass_studio.calibration.sample_selector import SampleSelector, SampleSet
+from compass_studio.calibration.scatter import Scatter, ScatterAccumulator
 
 _log = logging.getLogger(__name__)
 
@@ -52,6 +53,7 @@ class LiveSnapshot:
     samples_offered: int
     samples_kept: int
     compute_s: float  # wall time the refit took on the worker
+    samples_fitted: int = 0  # every sample the fit used (all fed since reset, unsaturated)
 
 
 class LiveCalibrator:
@@ -72,6 +74,8 @@ class LiveCalibrator:
         self.gates = gates
         self.refit_interval_s = float(refit_interval_s)
         self._selector = SampleSelector(capacity, saturation_ut=saturation_ut)
+        self._scatter = ScatterAccumulator()
+        self._saturation_ut = saturation_ut
         self._own_executor = executor is None
         self._executor = executor or concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="calibration"
@@ -125,6 +129,7 @@ class LiveCalibrator:
             else np.full(len(mags), time.monotonic())
         )
         self._apply_centre()
+        self._scatter.add(mags[~self._saturated_rows(mags, saturated)])
         self._kept_since_refit += self._selector.offer_many(mags, accel_mps2, times, saturated)
         self._last_t_s = float(times[-1])
         if self._last_refit_t_s is None:
@@ -141,10 +146,11 @@ class LiveCalibrator:
     def refit_now(self) -> concurrent.futures.Future[LiveSnapshot | None]:
         """Start a refit on the samples kept so far (even if one is not due)."""
         samples = self._selector.snapshot()
+        scatter = self._scatter.snapshot()
         self._last_refit_t_s = self._last_t_s
         self._kept_since_refit = 0
         self._sequence += 1
-        job = (self._generation, self._sequence, samples, self._last_t_s)
+        job = (self._generation, self._sequence, samples, scatter, self._last_t_s)
         self._pending = self._executor.submit(self._refit, *job)
         return self._pending
 
@@ -159,6 +165,7 @@ class LiveCalibrator:
         """Forget samples and fits (call after a calibration was written to the unit)."""
         self._generation += 1
         self._selector.reset()
+        self._scatter.reset()
         self._sequence = 0
         self._last_refit_t_s = None
         self._kept_since_refit = 0
@@ -189,8 +196,26 @@ class LiveCalibrator:
             self._selector.set_centre(centre)
             self._centre_applied = centre
 
+    def _saturated_rows(
+        self, mags: npt.NDArray[np.float64], saturated: npt.ArrayLike | None
+    ) -> npt.NDArray[np.bool_]:
+        """Rows the fit must not see: flagged saturated (any axis), or at the sensor's limit."""
+        if saturated is not None:
+            flags = np.asarray(saturated, dtype=bool).reshape(len(mags), -1)
+            out: npt.NDArray[np.bool_] = flags.any(axis=1)
+            return out
+        if self._saturation_ut is not None:
+            limit: npt.NDArray[np.bool_] = np.any(np.abs(mags) >= self._saturation_ut, axis=1)
+            return limit
+        return np.zeros(len(mags), dtype=bool)
+
     def _refit(
-        self, generation: int, sequence: int, samples: SampleSet, stream_time_s: float
+        self,
+        generation: int,
+        sequence: int,
+        samples: SampleSet,
+        scatter: Scatter,
+        stream_time_s: float,
     ) -> LiveSnapshot | None:
         start = time.perf_counter()
         previous_snapshot = self.snapshot
@@ -198,7 +223,13 @@ class LiveCalibrator:
             previous_snapshot.report.verdict if previous_snapshot is not None else None
         )
         try:
-            report = calibrate(samples, expected=self.expected, previous=previous, gates=self.gates)
+            report = calibrate(
+                samples,
+                scatter=scatter,
+                expected=self.expected,
+                previous=previous,
+                gates=self.gates,
+            )
         except Exception:  # a bug, not bad data: log it and keep the last snapshot
             _log.exception("refit %d failed", sequence)
             return None
@@ -215,6 +246,7 @@ class LiveCalibrator:
             samples_offered=samples.offered,
             samples_kept=len(samples),
             compute_s=time.perf_counter() - start,
+            samples_fitted=scatter.count,
         )
         with self._lock:
             if generation != self._generation:

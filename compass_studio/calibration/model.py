@@ -69,6 +69,21 @@ def as_matrix3(values: npt.ArrayLike) -> Matrix3:
 
 
 @dataclass(frozen=True, eq=False)
+class FitUncertainty:
+    """A fit's parameters and their covariance (``Cov = perturbations^T perturbations``), in the
+    centred and scaled coordinates ``u = (Br - centre_ut) / scale_ut`` the fit was solved in.
+
+    4 parameters: ``beta`` of ``|u|^2 = [u, 1] beta``; 7 and 10: the quadric's coefficients
+    (`scatter.calibration_from` turns either into V, W^-1 and B)."""
+
+    model: FitModel
+    parameters: FloatArray
+    perturbations: FloatArray  # (k, len(parameters)): one 1-sigma direction per row
+    centre_ut: Vector3
+    scale_ut: float
+
+
+@dataclass(frozen=True, eq=False)
 class FitResult:
     """One magnetometer fit: ``Bc = W^-1 (Br - V)``, ``|Bc| = field_ut``.
 
@@ -86,6 +101,8 @@ class FitResult:
     rms_residual_ut: float
     sample_count: int
     calibrated_ut: FloatArray = field(repr=False)
+    #: parameter covariance (fits of the scatter matrix); None for `fits.fit`'s results
+    uncertainty: FitUncertainty | None = field(default=None, repr=False)
 
     @property
     def offset(self) -> FloatArray:
@@ -191,6 +208,16 @@ class QualityFigures:
     soft_iron_offdiagonal_max: float = 0.0
     saturated_fraction: float = 0.0
     saturated_axes: tuple[str, ...] = ()
+    #: heading error this calibration is predicted to leave (95 % confidence, deg): the worst
+    #: over orientations, and the RMS over them (heading_error.py); None: not predictable
+    predicted_heading_error_deg: float | None = None
+    predicted_heading_rms_deg: float | None = None
+    #: the same for the corrected field over every direction (uT), the partial-arc check
+    predicted_field_error_ut: float | None = None
+    #: the inclination the prediction assumed (the model's, else the measured dip)
+    prediction_inclination_deg: float | None = None
+    #: every sample the fit used (the kept set behind `sample_count` is for coverage and views)
+    samples_fitted: int = 0
 
 
 #: The QualityFigures kept with a calibration (a calibration file's "quality", a record's
@@ -208,6 +235,8 @@ RECORDED_FIGURES: tuple[str, ...] = (
     "expected_inclination_deg",
     "dip_std_deg",
     "saturated_fraction",
+    "predicted_heading_error_deg",
+    "predicted_heading_rms_deg",
 )
 
 

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from compass_studio.calibration.expected import ExpectedField
+from compass_studio.calibration.heading_error import HeadingPrediction
 from compass_studio.calibration.model import (
     CoverageReport,
     FitModel,
@@ -82,13 +83,14 @@ class Gates:
             FitModel.ELLIPSOID: 80,
         }
     )
-    refuse_gaps_pct: float = 45.0
-    lower_model_variance_pct: float = 1.0
-    gaps_pct: Limit = Limit(15.0, 20.0, 35.0, 40.0)
-    variance_pct: Limit = Limit(2.5, 3.0, 4.5, 5.0)
-    wobble_pct: Limit = Limit(5.0, 6.0, 12.0, 15.0)
-    fit_error_pct: Limit = Limit(2.5, 3.0, 5.0, 6.0)
-    rms_residual_ut: Limit = Limit(1.5, 2.0, 3.0, 3.5)
+    #: the verdict: predicted heading error (95 %, worst over the poses), deg
+    heading_error_deg: Limit = Limit(0.5, 0.6, 1.5, 1.8)
+    #: partial arc: the full model's predicted field error (95 %, worst direction) above this
+    refuse_field_uncertainty_ut: float = 1.0
+    #: a safety net only (the prediction judges the fit): nearly no direction covered
+    refuse_gaps_pct: float = 95.0
+    #: the residual a steady field leaves (guidance: above it, interference is suspected)
+    steady_rms_residual_ut: float = 1.5
     dip_deviation_deg: Limit = Limit(3.0, 4.0, 6.0, 7.0)
     field_min_ut: float = 10.0
     field_max_ut: float = 90.0
@@ -106,6 +108,16 @@ class Gates:
 
 
 DEFAULT_GATES = Gates()
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the engine predicted for one fit: its heading figures, the full model's field error
+    (the partial-arc check) and the inclination both assumed."""
+
+    heading: HeadingPrediction
+    full_model_field_error_ut: float
+    inclination_deg: float
 
 _COVERAGE_HINT = "rotate the unit slowly through every orientation (a figure-eight in the air)"
 _STEADY_HINT = (
@@ -143,9 +155,13 @@ def figures_for(
     samples: SampleSet,
     expected: ExpectedField | None,
     gates: Gates = DEFAULT_GATES,
+    *,
+    prediction: Prediction | None = None,
+    samples_fitted: int | None = None,
 ) -> QualityFigures:
     """Collect every figure the gates look at."""
     dip, dip_std = dip_figures(fit, samples, gates)
+    pred = prediction.heading if prediction is not None else None
     field_ut = fit.field_ut if fit else math.nan
     exp_ut = expected.intensity_ut if expected else None
     deviation = 100.0 * (field_ut - exp_ut) / exp_ut if (fit is not None and exp_ut) else None
@@ -170,6 +186,11 @@ def figures_for(
         soft_iron_offdiagonal_max=float(off.max()),
         saturated_fraction=samples.saturated_fraction,
         saturated_axes=samples.saturated_axes,
+        predicted_heading_error_deg=pred.worst_deg if pred else None,
+        predicted_heading_rms_deg=pred.rms_deg if pred else None,
+        predicted_field_error_ut=prediction.full_model_field_error_ut if prediction else None,
+        prediction_inclination_deg=prediction.inclination_deg if prediction else None,
+        samples_fitted=samples_fitted if samples_fitted is not None else len(samples),
     )
 
 
@@ -209,7 +230,25 @@ def refusals(
             Reason(
                 "coverage",
                 f"coverage too small: gaps {f.gaps_pct:.0f} % "
-                f"(at most {gates.refuse_gaps_pct:.0f} % before a fit is trusted)",
+                f"(at most {gates.refuse_gaps_pct:.0f} %)",
+                coverage.hint if coverage and coverage.hint else _COVERAGE_HINT,
+                refuses=True,
+            )
+        )
+    if (
+        f.predicted_field_error_ut is not None
+        and not f.predicted_field_error_ut <= gates.refuse_field_uncertainty_ut
+    ):
+        shown = (
+            "cannot be bounded"
+            if not math.isfinite(f.predicted_field_error_ut)
+            else f"could be {f.predicted_field_error_ut:.1f} uT off"
+        )
+        out.append(
+            Reason(
+                "partial_arc",
+                f"the samples do not pin the full model down yet: the field {shown} "
+                f"(at most {gates.refuse_field_uncertainty_ut:g} uT at 95 %)",
                 coverage.hint if coverage and coverage.hint else _COVERAGE_HINT,
                 refuses=True,
             )
@@ -299,26 +338,22 @@ def graded(
     previous: Verdict | None,
     gates: Gates = DEFAULT_GATES,
 ) -> tuple[Verdict, list[Reason]]:
-    """GOOD / ACCEPTABLE / POOR from the graded figures, with hysteresis on `previous`."""
-    cov_hint = coverage.hint if coverage and coverage.hint else _COVERAGE_HINT
+    """GOOD / ACCEPTABLE / POOR from the predicted heading error (and the dip), with hysteresis
+    on `previous`."""
     rows: list[tuple[str, float, Limit, str, str, str]] = [
-        ("gaps", figures.gaps_pct, gates.gaps_pct, "gaps", "%", cov_hint),
-        ("wobble", figures.wobble_pct, gates.wobble_pct, "wobble", "%", cov_hint),
-        ("variance", figures.variance_pct, gates.variance_pct, "variance", "%", _STEADY_HINT),
-        ("fit_error", figures.fit_error_pct, gates.fit_error_pct, "fit error", "%", _STEADY_HINT),
         (
-            "rms_residual",
-            figures.rms_residual_ut,
-            gates.rms_residual_ut,
-            "RMS residual",
-            " uT",
-            _STEADY_HINT,
-        ),
+            "heading_error",
+            _finite_or_inf(figures.predicted_heading_error_deg),
+            gates.heading_error_deg,
+            "predicted heading error",
+            " deg",
+            _heading_hint(figures, coverage, gates),
+        )
     ]
     dip_row = _dip_row(figures, gates)
     if dip_row is not None:
         rows.append(dip_row)
-    values = [(r[1] if math.isfinite(r[1]) else math.inf) for r in rows]
+    values = [r[1] for r in rows]
 
     def within(attr: str) -> bool:
         return all(v <= getattr(r[2], attr) for v, r in zip(values, rows, strict=True))
@@ -336,9 +371,26 @@ def graded(
     for v, (code, _, limit, label, unit, hint) in zip(values, rows, strict=True):
         bound = getattr(limit, limit_attr)
         if v > bound:
-            shown = "not measurable" if math.isinf(v) else f"{v:.1f}{unit}"
+            shown = "not predictable" if math.isinf(v) else f"{v:.2f}{unit}"
             reasons.append(Reason(code, f"{label} {shown} (limit {bound:g}{unit})", hint))
     return verdict, reasons
+
+
+def _finite_or_inf(value: float | None) -> float:
+    return value if value is not None and math.isfinite(value) else math.inf
+
+
+def _heading_hint(
+    figures: QualityFigures, coverage: CoverageReport | None, gates: Gates
+) -> str:
+    """What lowers the predicted error: a steadier field, the missing orientations, or time."""
+    if math.isfinite(figures.rms_residual_ut) and (
+        figures.rms_residual_ut > gates.steady_rms_residual_ut
+    ):
+        return _STEADY_HINT
+    if coverage is not None and coverage.hint:
+        return coverage.hint
+    return "keep rotating the unit slowly through every orientation: more samples, less error"
 
 
 def assess(
@@ -350,9 +402,19 @@ def assess(
     previous: Verdict | None = None,
     gates: Gates = DEFAULT_GATES,
     extra_reasons: tuple[Reason, ...] = (),
+    prediction: Prediction | None = None,
+    samples_fitted: int | None = None,
 ) -> QualityReport:
     """The verdict on `fit` (None: the fit failed, see `extra_reasons`)."""
-    figures = figures_for(fit, coverage, samples, expected, gates)
+    figures = figures_for(
+        fit,
+        coverage,
+        samples,
+        expected,
+        gates,
+        prediction=prediction,
+        samples_fitted=samples_fitted,
+    )
     model = fit.model if fit else FitModel.HARD_IRON
     hard = list(extra_reasons) + refusals(figures, coverage, gates, model)
     if fit is None or any(r.refuses for r in hard):

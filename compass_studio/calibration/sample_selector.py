@@ -27,6 +27,8 @@ import numpy.typing as npt
 from compass_studio.calibration.model import FloatArray, readonly
 
 AXES = ("X", "Y", "Z")
+#: `offer_many` blocks longer than this are thinned at once before the one-by-one rules
+BULK_ROWS = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +172,8 @@ class SampleSelector:
         accels = None if accel_mps2 is None else np.asarray(accel_mps2, float).reshape(n, 3)
         times = np.zeros(n) if t_s is None else np.asarray(t_s, dtype=np.float64).reshape(n)
         sats = None if saturated is None else np.asarray(saturated, dtype=bool).reshape(n, -1)
+        if n > BULK_ROWS:
+            return self._offer_bulk(mags, accels, times, sats)
         kept = 0
         for i in range(n):
             kept += self.offer(
@@ -192,6 +196,40 @@ class SampleSelector:
         )
 
     # --- internals ---------------------------------------------------------------------------
+    def _offer_bulk(
+        self,
+        mags: FloatArray,
+        accels: FloatArray | None,
+        times: FloatArray,
+        sats: npt.NDArray[np.bool_] | None,
+    ) -> int:
+        """`offer_many` for a long block (a recording): saturated and non-finite rows are
+        counted at once, and of the samples sharing a cell of side `min_separation_ut` / sqrt 3
+        (closer than the separation, so all but the first would be dropped) within one
+        `refresh_s` window only the first is offered one by one."""
+        n = len(mags)
+        flags = np.zeros((n, 3), dtype=bool)
+        if sats is not None and sats.shape[1] == 3:
+            flags = sats.copy()
+        elif sats is not None:
+            flags[np.arange(n), np.argmax(np.abs(mags), axis=1)] = sats[:, 0]
+        elif self.saturation_ut is not None:
+            flags = np.abs(mags) >= self.saturation_ut
+        for axis in range(3):
+            self._saturated[axis] += int(flags[:, axis].sum())
+        usable = ~flags.any(axis=1) & np.all(np.isfinite(mags), axis=1)
+        rows = np.flatnonzero(usable)
+        cell = self.min_separation_ut / math.sqrt(3.0)
+        window = np.floor(times[rows] / self.refresh_s) if self.refresh_s else np.zeros(len(rows))
+        keys = np.column_stack([np.floor(mags[rows] / cell), window])
+        _, first = np.unique(keys, axis=0, return_index=True)
+        chosen = rows[np.sort(first)]
+        self._offered += n - len(chosen)
+        kept = 0
+        for i in chosen:
+            kept += self.offer(mags[i], None if accels is None else accels[i], float(times[i]))
+        return kept
+
     def _saturation(self, m: FloatArray, saturated: npt.ArrayLike | None) -> npt.NDArray[np.bool_]:
         if saturated is not None:
             return _axes_flags(np.asarray(saturated, dtype=bool), m)

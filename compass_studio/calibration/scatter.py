@@ -1,0 +1,255 @@
+"""All-sample fits in one pass: an accumulated scatter matrix, and the fits solved from it.
+
+Owns `ScatterAccumulator` (fed on ONE thread, the caller's), `Scatter` (its immutable copy, safe
+to hand to a worker thread) and `fit_scatter()` (the 4-, 7- and 10-parameter algebraic fits of
+``Bc = W^-1 (Br - V)`` with their parameter covariance). numpy only; pure apart from the
+accumulator.
+
+Why a scatter matrix: the algebraic fits of `fits.py` only need ``D^T D``, the 10 x 10 sum of
+``m(u) m(u)^T`` over the samples, with ``m(u) = [x^2, y^2, z^2, 2xy, 2xz, 2yz, x, y, z, 1]``.
+Adding a sample costs a rank-one update, memory stays 100 numbers whatever the length of the
+recording, and every sample ever fed counts (the sample selection is for the live view only).
+
+Centring and scaling (prior-art notes: unscaled algebraic fits are measurably worse): samples are
+accumulated in fixed reference coordinates ``u = (Br - r) / 50 uT`` (r: the first sample fed);
+at solve time the matrix is carried exactly to the data's own centre and RMS scale
+``u' = (u - c) / s`` by the linear map of the monomials, ``m(s u' + c) = T m(u')``,
+``S' = T^-1 S T^-T`` (no sample is revisited).
+
+Covariance (first order, from the Jacobian ``D`` of the algebraic residuals ``e = D p``):
+- 7 and 10 parameters, ``p`` the unit eigenvector of the smallest eigenvalue ``l0`` of ``S'``:
+  ``Cov(p) = s2 sum_k l_k / (l_k - l0)^2 v_k v_k^T`` over the other eigenvectors, with the
+  residual variance ``s2 = l0 / (N - dof)``;
+- 4 parameters (linear least squares ``|u|^2 = [u, 1] beta``): ``Cov(beta) = s2 (X^T X)^-1``.
+Each is stored as perturbation rows ``P`` (``Cov = P^T P``, one row per independent direction)
+in a `FitUncertainty`, which `heading_error.predict` propagates to the heading.
+"""
+
+from __future__ import annotations
+
+import math
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from compass_studio.calibration.fits import FitError, _quadric_parts, _quadric_solution
+from compass_studio.calibration.model import (
+    FitModel,
+    FitResult,
+    FitUncertainty,
+    FloatArray,
+    as_matrix3,
+    as_vector3,
+    readonly,
+)
+
+#: scale of the reference coordinates the sums are kept in (about one Earth field)
+REFERENCE_SCALE_UT = 50.0
+#: fewest samples each model is solved with
+MIN_SAMPLES: dict[FitModel, int] = {
+    FitModel.HARD_IRON: 4,
+    FitModel.DIAGONAL: 7,
+    FitModel.ELLIPSOID: 10,
+}
+_QUAD = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+_QUAD_FACTOR = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
+_DIAGONAL_INDEX = np.array([0, 1, 2, 6, 7, 8, 9])
+
+
+def monomials(u: FloatArray) -> FloatArray:
+    """``m(u)`` for each row of `u` (N x 3): N x 10, in the order of `fits._design_matrix`."""
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    return np.column_stack(
+        [x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, x, y, z, np.ones(len(u))]
+    )
+
+
+def monomial_map(centre: FloatArray, scale: float) -> FloatArray:
+    """T with ``m(scale * u + centre) = T m(u)`` for every u (10 x 10)."""
+    t = np.zeros((10, 10))
+    for k, ((i, j), f) in enumerate(zip(_QUAD, _QUAD_FACTOR, strict=True)):
+        t[k, k] = scale * scale
+        t[k, 6 + i] += f * scale * centre[j]
+        t[k, 6 + j] += f * scale * centre[i]
+        t[k, 9] = f * centre[i] * centre[j]
+    for i in range(3):
+        t[6 + i, 6 + i] = scale
+        t[6 + i, 9] = centre[i]
+    t[9, 9] = 1.0
+    return t
+
+
+@dataclass(frozen=True, eq=False)
+class Scatter:
+    """The sums behind every fit: ``sum m(u) m(u)^T`` in reference coordinates (read-only)."""
+
+    reference_ut: FloatArray  # (3,) r
+    matrix: FloatArray  # (10, 10)
+    count: int
+
+    def normalised(self) -> tuple[FloatArray, float, FloatArray]:
+        """(centre uT, RMS scale uT, S' = sum m(u') m(u')^T with u' = (Br - centre) / scale)."""
+        s, n = self.matrix, self.count
+        if n < 2:
+            raise FitError(f"{n} samples: nothing to fit yet")
+        c = s[6:9, 9] / n
+        var = float((s[0, 9] + s[1, 9] + s[2, 9]) / n - c @ c)
+        if not math.isfinite(var) or var <= 1e-18:
+            raise FitError("all samples are (nearly) the same point: rotate the unit")
+        scale = math.sqrt(var)
+        t_inv = np.linalg.inv(monomial_map(c, scale))
+        s_norm = t_inv @ s @ t_inv.T
+        s_norm = (s_norm + s_norm.T) / 2.0
+        centre_ut = self.reference_ut + REFERENCE_SCALE_UT * c
+        return centre_ut, REFERENCE_SCALE_UT * scale, s_norm
+
+
+class ScatterAccumulator:
+    """Adds raw samples to the scatter matrix. One thread (the caller's); `snapshot()` copies."""
+
+    def __init__(self) -> None:
+        self._reference: FloatArray | None = None
+        self._matrix = np.zeros((10, 10))
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def reset(self) -> None:
+        self._reference = None
+        self._matrix = np.zeros((10, 10))
+        self._count = 0
+
+    def add(self, mag_ut: npt.ArrayLike) -> int:
+        """Add raw samples (N x 3 uT; non-finite rows are skipped); returns how many counted."""
+        raw = np.asarray(mag_ut, dtype=np.float64).reshape(-1, 3)
+        raw = raw[np.all(np.isfinite(raw), axis=1)]
+        if len(raw) == 0:
+            return 0
+        if self._reference is None:
+            self._reference = raw[0].copy()
+        m = monomials((raw - self._reference) / REFERENCE_SCALE_UT)
+        self._matrix += m.T @ m
+        self._count += len(raw)
+        return len(raw)
+
+    def snapshot(self) -> Scatter:
+        ref = self._reference if self._reference is not None else np.zeros(3)
+        return Scatter(readonly(ref), readonly(self._matrix), self._count)
+
+
+def scatter_of(mag_ut: npt.ArrayLike) -> Scatter:
+    """The scatter of a whole array of raw samples (N x 3 uT)."""
+    acc = ScatterAccumulator()
+    acc.add(mag_ut)
+    return acc.snapshot()
+
+
+def calibration_from(
+    unc: FitUncertainty, parameters: FloatArray
+) -> tuple[FloatArray, FloatArray, float]:
+    """(V uT, W^-1 with det 1, B uT) of a parameter vector of `unc`'s model and coordinates."""
+    if unc.model is FitModel.HARD_IRON:
+        v_u = parameters[:3] / 2.0
+        b2 = float(parameters[3] + v_u @ v_u)
+        if not b2 > 0.0:
+            raise FitError("hard-iron fit found no sphere (negative radius): rotate the unit more")
+        m_u = np.eye(3) / math.sqrt(b2)
+    else:
+        v_u, m_u = _quadric_solution(parameters, unc.model is FitModel.DIAGONAL)
+    det = float(np.linalg.det(m_u))
+    if not det > 0.0 or not math.isfinite(det):
+        raise FitError("degenerate fit (soft-iron determinant not positive)")
+    b_u = det ** (-1.0 / 3.0)
+    w_inv = m_u * b_u
+    w_inv = (w_inv + w_inv.T) / 2.0
+    centre = np.asarray(unc.centre_ut, dtype=np.float64)
+    return centre + unc.scale_ut * v_u, w_inv, unc.scale_ut * b_u
+
+
+def fit_scatter(
+    scatter: Scatter, model: FitModel | int, view_ut: npt.ArrayLike | None = None
+) -> FitResult:
+    """Fit every sample behind `scatter` with the model; `view_ut` (M x 3 raw samples, e.g. the
+    selector's) are corrected into the result's `calibrated_ut` for coverage and plots."""
+    fit_model = FitModel(int(model))
+    if scatter.count < MIN_SAMPLES[fit_model]:
+        raise FitError(
+            f"{scatter.count} samples: this model needs at least {MIN_SAMPLES[fit_model]}"
+        )
+    centre, scale, s = scatter.normalised()
+    n = scatter.count
+    if fit_model is FitModel.HARD_IRON:
+        params, rows, fit_error_pct, rel_rms = _sphere(s, n)
+    else:
+        params, rows, fit_error_pct, rel_rms = _quadric(s, n, fit_model)
+    unc = FitUncertainty(
+        model=fit_model,
+        parameters=readonly(params),
+        perturbations=readonly(rows),
+        centre_ut=as_vector3(centre),
+        scale_ut=scale,
+    )
+    offset, w_inv, field_ut = calibration_from(unc, params)
+    if not (math.isfinite(field_ut) and np.all(np.isfinite(offset))):
+        raise FitError("fit diverged (non-finite result)")
+    view = np.zeros((0, 3)) if view_ut is None else np.asarray(view_ut, float).reshape(-1, 3)
+    return FitResult(
+        model=fit_model,
+        offset_ut=as_vector3(offset),
+        soft_iron_inverse=as_matrix3(w_inv),
+        field_ut=float(field_ut),
+        fit_error_pct=fit_error_pct,
+        rms_residual_ut=float(field_ut * rel_rms),
+        sample_count=n,
+        calibrated_ut=readonly((view - offset) @ w_inv.T),
+        uncertainty=unc,
+    )
+
+
+def _sphere(s: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float]:
+    """|u|^2 = [u, 1] beta by the normal equations; rows of the covariance of beta."""
+    xtx = s[6:10, 6:10]
+    xty = s[6:10, 0] + s[6:10, 1] + s[6:10, 2]
+    yty = float(s[0:3, 0:3].sum())
+    try:
+        beta = np.linalg.solve(xtx, xty)
+        xtx_inv = np.linalg.inv(xtx)
+    except np.linalg.LinAlgError:
+        raise FitError("the samples do not span a sphere: rotate the unit more") from None
+    rss = max(yty - 2.0 * beta @ xty + beta @ xtx @ beta, 0.0)
+    v = beta[:3] / 2.0
+    b2 = float(beta[3] + v @ v)
+    if not b2 > 0.0:
+        raise FitError("hard-iron fit found no sphere (negative radius): rotate the unit more")
+    s2 = rss / max(n - 4, 1)
+    values, vectors = np.linalg.eigh(s2 * (xtx_inv + xtx_inv.T) / 2.0)
+    rows = (vectors * np.sqrt(np.clip(values, 0.0, None))).T
+    fit_error_pct = 100.0 * math.sqrt(rss / n) / (2.0 * b2)
+    rel_rms = math.sqrt(rss / n) / (2.0 * b2)
+    return beta, rows, fit_error_pct, rel_rms
+
+
+def _quadric(s: FloatArray, n: int, model: FitModel) -> tuple[FloatArray, FloatArray, float, float]:
+    """Smallest eigenvector of S' (or its diagonal-model block); rows of the covariance of p."""
+    diagonal = model is FitModel.DIAGONAL
+    sub = s[np.ix_(_DIAGONAL_INDEX, _DIAGONAL_INDEX)] if diagonal else s
+    values, vectors = np.linalg.eigh(sub)
+    p = vectors[:, 0]
+    lam0 = max(float(values[0]), 0.0)
+    dof = len(p) - 1
+    s2 = lam0 / max(n - dof, 1)
+    gaps = values[1:] - lam0
+    if not np.all(gaps > 0.0):
+        raise FitError("the samples do not determine an ellipsoid: rotate the unit more")
+    weights = np.sqrt(s2 * np.clip(values[1:], 0.0, None)) / gaps
+    rows = (vectors[:, 1:] * weights).T
+    v_u, m_u = _quadric_solution(p, diagonal)
+    a, _, c = _quadric_parts(p, diagonal)
+    k = abs(float(v_u @ a @ v_u - c))  # p.m(u) = k [(u - v)^T (a / k) (u - v) - 1]
+    b_u = float(np.linalg.det(m_u)) ** (-1.0 / 3.0)
+    fit_error_pct = 50.0 * math.sqrt(lam0 / n) / (b_u * b_u)
+    rel_rms = math.sqrt(lam0 / n) / (2.0 * k)  # radial residual ~ half the relative one
+    return p, rows, fit_error_pct, rel_rms
