@@ -64,23 +64,6 @@ class CalibrateOutcome:
     samples: int = 0
 
 
-def _feed_chunks(
-    calibrator: LiveCalibrator, t_s: FloatArray, mag_ut: FloatArray, accel_mps2: FloatArray
-) -> None:
-    """Feed in chunks of FEED_CHUNK_S stream time, waiting for each refit (as live would)."""
-    if t_s.size == 0:
-        return
-    edges = np.searchsorted(t_s, np.arange(t_s[0], t_s[-1] + FEED_CHUNK_S, FEED_CHUNK_S))
-    edges = np.unique(np.append(edges, t_s.size))
-    start = 0
-    for end in edges:
-        if end <= start:
-            continue
-        calibrator.feed(mag_ut[start:end], accel_mps2[start:end], t_s[start:end])
-        calibrator.wait()
-        start = int(end)
-
-
 def _final_report(calibrator: LiveCalibrator) -> QualityReport:
     calibrator.wait()
     calibrator.refit_now()
@@ -98,7 +81,9 @@ def calibrate_recording(path: Any, expected: ExpectedField | None) -> CalibrateO
     except RecordingError as exc:
         raise CalibrateUsageError(str(exc)) from None
     with LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT) as calibrator:
-        _feed_chunks(calibrator, rec.t_s, rec.mag_ut, rec.accel_mps2)
+        # one pass: the fit accumulates every sample as it is fed, so the recording goes in
+        # whole and is fitted once (a refit per 0.25 s of it would only redo the same sums)
+        calibrator.feed(rec.mag_ut, rec.accel_mps2, rec.t_s)
         report = _final_report(calibrator)
     serial = None
     text = rec.metadata.get("serial")
@@ -221,6 +206,9 @@ def result_json(outcome: CalibrateOutcome) -> dict[str, Any]:
         "hard_iron_uT": [_num(v) for v in fit.offset_ut] if fit else None,
         "soft_iron": [[_num(v, 8) for v in row] for row in fit.soft_iron_inverse] if fit else None,
         "written": outcome.written,
+        # calibration v2: the heading error this calibration is predicted to leave (95 %)
+        "predicted_heading_error_deg": _num(f.predicted_heading_error_deg),
+        "predicted_heading_rms_deg": _num(f.predicted_heading_rms_deg),
     }
 
 
@@ -236,6 +224,8 @@ def _print_human(outcome: CalibrateOutcome, args: argparse.Namespace) -> None:
         f"source          {outcome.source} ({outcome.samples} samples, {f.sample_count} kept)",
         f"verdict         {report.verdict.value.upper()}",
         f"model           {int(fit.model) if fit else '-'} parameters (Bc = W^-1 (Br - V))",
+        f"heading error   {fmt(f.predicted_heading_error_deg)} deg worst, "
+        f"{fmt(f.predicted_heading_rms_deg)} deg RMS (predicted, 95 %)",
         f"fit error       {fmt(f.fit_error_pct)} %",
         f"RMS residual    {fmt(f.rms_residual_ut, '.3f')} uT",
         f"gaps            {fmt(f.gaps_pct, '.1f')} %",

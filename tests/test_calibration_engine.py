@@ -177,29 +177,38 @@ def _figures(**changes: Any) -> QualityFigures:
         fit_error_pct=0.4,
         rms_residual_ut=0.4,
         field_ut=52.0,
+        predicted_heading_error_deg=0.3,
+        predicted_field_error_ut=0.1,
     )
     return dataclasses.replace(base, **changes)
 
 
-def test_verdict_hysteresis_between_good_and_poor() -> None:
-    g = DEFAULT_GATES.gaps_pct
-    between_good = (g.good_enter + g.good_exit) / 2
-    between_acc = (g.acceptable_enter + g.acceptable_exit) / 2
-    assert graded(_figures(), None, None)[0] is Verdict.GOOD
+def test_verdict_follows_the_predicted_heading_error_with_hysteresis() -> None:
+    h = DEFAULT_GATES.heading_error_deg
+    between_good = (h.good_enter + h.good_exit) / 2
+    between_acc = (h.acceptable_enter + h.acceptable_exit) / 2
+
+    def verdict(deg: float, previous: Verdict | None) -> Verdict:
+        return graded(_figures(predicted_heading_error_deg=deg), None, previous)[0]
+
+    assert verdict(0.3, None) is Verdict.GOOD
     # in the good band's hysteresis: GOOD stays GOOD, anything else becomes ACCEPTABLE
-    assert graded(_figures(gaps_pct=between_good), None, Verdict.GOOD)[0] is Verdict.GOOD
-    verdict, reasons = graded(_figures(gaps_pct=between_good), None, None)
-    assert verdict is Verdict.ACCEPTABLE and reasons[0].code == "gaps"
-    # past the good exit: ACCEPTABLE even when it was GOOD
-    assert graded(_figures(gaps_pct=g.good_exit + 1), None, Verdict.GOOD)[0] is Verdict.ACCEPTABLE
+    assert verdict(between_good, Verdict.GOOD) is Verdict.GOOD
+    v, reasons = graded(_figures(predicted_heading_error_deg=between_good), None, None)
+    assert v is Verdict.ACCEPTABLE and reasons[0].code == "heading_error"
+    assert verdict(h.good_exit + 0.1, Verdict.GOOD) is Verdict.ACCEPTABLE
     # acceptable band's hysteresis
-    assert graded(_figures(gaps_pct=between_acc), None, Verdict.ACCEPTABLE)[0] is (
-        Verdict.ACCEPTABLE
-    )
-    assert graded(_figures(gaps_pct=between_acc), None, Verdict.POOR)[0] is Verdict.POOR
-    verdict, reasons = graded(_figures(gaps_pct=g.acceptable_exit + 1), None, Verdict.GOOD)
-    assert verdict is Verdict.POOR
-    assert "gaps" in reasons[0].message and reasons[0].hint
+    assert verdict(between_acc, Verdict.ACCEPTABLE) is Verdict.ACCEPTABLE
+    assert verdict(between_acc, Verdict.POOR) is Verdict.POOR
+    v, reasons = graded(_figures(predicted_heading_error_deg=h.acceptable_exit + 1), None, None)
+    assert v is Verdict.POOR
+    assert "predicted heading error" in reasons[0].message and reasons[0].hint
+    # coverage figures no longer grade: gaps that used to make a fit poor leave it GOOD
+    assert graded(_figures(gaps_pct=39.0, wobble_pct=20.0), None, None)[0] is Verdict.GOOD
+    # no prediction at all is never good
+    assert verdict(math.inf, None) is Verdict.POOR
+    no_prediction = _figures(predicted_heading_error_deg=None)
+    assert graded(no_prediction, None, None)[0] is Verdict.POOR
 
 
 @pytest.mark.parametrize(
@@ -213,7 +222,9 @@ def test_verdict_hysteresis_between_good_and_poor() -> None:
         ),
         ({"soft_iron_diagonal_max": 6.0}, "soft_iron", "soft-iron"),
         ({"saturated_fraction": 0.05, "saturated_axes": ("X",)}, "saturation", "battery charger"),
-        ({"gaps_pct": 80.0}, "coverage", "rotate"),
+        ({"gaps_pct": 99.0}, "coverage", "rotate"),
+        ({"predicted_field_error_ut": 3.0}, "partial_arc", "could be 3.0 uT off"),
+        ({"predicted_field_error_ut": math.inf}, "partial_arc", "cannot be bounded"),
         ({"sample_count": 3}, "too_few_samples", "rotate"),
         ({"dip_deg": 50.0, "expected_inclination_deg": 74.0}, "dip", "distorted"),
         ({"dip_deg": 70.0, "dip_std_deg": 25.0}, "dip", "varies by 25 deg"),
@@ -239,7 +250,8 @@ def test_calibrate_refuses_a_partial_arc_and_accepts_the_sphere() -> None:
     whole = calibrate(sel.snapshot())
     print(f"\ncap: {partial.summary()}\nsphere: {whole.summary()}")
     assert partial.verdict is Verdict.REFUSED
-    assert any(r.code == "coverage" for r in partial.reasons)
+    assert any(r.code == "partial_arc" for r in partial.reasons)
+    assert partial.figures.gaps_pct < DEFAULT_GATES.refuse_gaps_pct  # not coverage's doing
     assert whole.accepted and whole.fit is not None and whole.fit.model is FitModel.ELLIPSOID
     assert np.abs(whole.fit.offset - V_UT).max() < 0.15
 

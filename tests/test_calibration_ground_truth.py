@@ -20,6 +20,7 @@ from compass_studio.calibration import (
     inspect_interference,
 )
 from compass_studio.calibration.groundtruth import calibration_error
+from compass_studio.calibration.scatter import scatter_of
 from firmware_sim.physics import Recording, simulate
 from protocol import MAG_UT_PER_COUNT
 
@@ -209,7 +210,7 @@ def test_without_a_location_the_figure_eight_is_still_good(figure_eight: Recordi
     mag, saturated = _sensor_ut(figure_eight)
     selector = SampleSelector()
     selector.offer_many(mag, figure_eight.accel_mps2, figure_eight.t_s, saturated)
-    report = calibrate(selector.snapshot())
+    report = calibrate(selector.snapshot(), scatter=scatter_of(mag[~saturated]))
     print(
         f"\nno location: dip {report.figures.dip_deg:.1f} deg, spread "
         f"{report.figures.dip_std_deg:.1f} deg; {report.summary()}"

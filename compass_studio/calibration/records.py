@@ -79,6 +79,9 @@ class CalibrationRecord:
     expected_inclination_deg: float | None = None
     dip_std_deg: float | None = None
     saturated_fraction: float | None = None
+    # calibration v2: the predicted heading error (95 %, deg; quality.py, heading_error.py)
+    predicted_heading_error_deg: float | None = None
+    predicted_heading_rms_deg: float | None = None
     station: str | None = None
     id: int | None = None
 
@@ -121,6 +124,8 @@ def record_from_report(
     )
 
 
+#: columns newer than the first schema (an older table gets them added, see RecordStore)
+_ADDED_FLOAT_COLUMNS = ("predicted_heading_error_deg", "predicted_heading_rms_deg")
 _FLOAT_COLUMNS = (
     "field_ut",
     "fit_error_pct",
@@ -137,6 +142,7 @@ _FLOAT_COLUMNS = (
     "expected_inclination_deg",
     "dip_std_deg",
     "saturated_fraction",
+    *_ADDED_FLOAT_COLUMNS,
 )
 _OFFSET_COLUMNS = ("offset_x_ut", "offset_y_ut", "offset_z_ut")
 _SOFT_COLUMNS = ("w_xx", "w_yy", "w_zz", "w_xy", "w_xz", "w_yz")
@@ -190,6 +196,23 @@ class RecordStore:
         self._metadata = sa.MetaData()
         self.table = make_table(self._metadata, table_name)
         self._metadata.create_all(self._engine)
+        self._add_missing_columns()
+
+    def _add_missing_columns(self) -> None:
+        """A table made by an older version lacks the newer nullable figures: add them."""
+        have = {c["name"] for c in sa.inspect(self._engine).get_columns(self.table.name)}
+        missing = [c for c in _ADDED_FLOAT_COLUMNS if c not in have]
+        if not missing:
+            return
+        preparer = self._engine.dialect.identifier_preparer
+        with self._engine.begin() as conn:
+            for name in missing:
+                conn.execute(
+                    sa.text(
+                        f"ALTER TABLE {preparer.quote(self.table.name)} "
+                        f"ADD COLUMN {preparer.quote(name)} FLOAT"
+                    )
+                )
 
     @property
     def dialect(self) -> str:

@@ -204,9 +204,10 @@ class SampleSelector:
         sats: npt.NDArray[np.bool_] | None,
     ) -> int:
         """`offer_many` for a long block (a recording): saturated and non-finite rows are
-        counted at once, and of the samples sharing a cell of side `min_separation_ut` / sqrt 3
-        (closer than the separation, so all but the first would be dropped) within one
-        `refresh_s` window only the first is offered one by one."""
+        counted at once, and of the samples sharing a cube of side `min_separation_ut` (near
+        duplicates, of which the one-by-one rules keep one) only the newest is offered, one by
+        one in time order. The kept set is for coverage, the dip and the views: the fit sees
+        every sample through the scatter matrix."""
         n = len(mags)
         flags = np.zeros((n, 3), dtype=bool)
         if sats is not None and sats.shape[1] == 3:
@@ -219,11 +220,9 @@ class SampleSelector:
             self._saturated[axis] += int(flags[:, axis].sum())
         usable = ~flags.any(axis=1) & np.all(np.isfinite(mags), axis=1)
         rows = np.flatnonzero(usable)
-        cell = self.min_separation_ut / math.sqrt(3.0)
-        window = np.floor(times[rows] / self.refresh_s) if self.refresh_s else np.zeros(len(rows))
-        keys = np.column_stack([np.floor(mags[rows] / cell), window])
-        _, first = np.unique(keys, axis=0, return_index=True)
-        chosen = rows[np.sort(first)]
+        keys = np.floor(mags[rows[::-1]] / self.min_separation_ut)
+        _, last = np.unique(keys, axis=0, return_index=True)  # first of the reversed: newest
+        chosen = rows[::-1][np.sort(last)][::-1]
         self._offered += n - len(chosen)
         kept = 0
         for i in chosen:
