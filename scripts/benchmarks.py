@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import re
@@ -276,6 +277,231 @@ def bench_live_calibration(seeds: range) -> list[Row]:
     ]
 
 
+TAMPERE_LAT_LON = "61.4978,23.7610"
+
+
+def _emulator_recording(tmp: Path, seed: int, duration_s: float = 45.0) -> Path:
+    """A raw figure-eight at 50 Hz from the emulated unit over its BLE link (in-process)."""
+    out = tmp / f"emu-fig8-{seed}.csv"
+    cmd = [console_script(), "stream", "--sim", "--scenario", "figure-eight", "--rate", "50"]
+    cmd += ["--mode", "raw", "--duration", f"{duration_s:g}", "--seed", str(seed)]
+    run([*cmd, "--out", str(out)])
+    return out
+
+
+def _calibrate_cli(tmp: Path, src: Path, *extra: str) -> tuple[dict[str, Any], float, Path]:
+    """`calibrate --input SRC --json --out CAL` through the console script: (JSON, CPU s, CAL)."""
+    cal = tmp / f"{src.stem}-cal.json"
+    cmd = [console_script(), "calibrate", "--input", str(src), "--json", "--out", str(cal)]
+    cmd += ["--records", f"sqlite:///{tmp / 'v2-records.db'}", *extra]
+    cpu0 = child_cpu_s()
+    proc, _ = run(cmd)
+    return json.loads(proc.stdout), child_cpu_s() - cpu0, cal
+
+
+def bench_calibration_v2(tmp: Path, seeds: range) -> list[Row]:
+    """Calibration v2 on the emulator: accuracy, verdict and CPU per recording, the speed of a
+    10-minute recording against plain numpy, and the live calibrator's cost at 200 Hz."""
+    from firmware_sim.board import BoardDistortion
+
+    site = expected_field(61.4978, 23.7610)
+    rows: list[Row] = []
+    hard, soft, cpu = [], [], []
+    for seed in seeds:
+        src = _emulator_recording(tmp, seed)
+        result, cpu_s, cal_path = _calibrate_cli(tmp, src, "--location", TAMPERE_LAT_LON)
+        board = BoardDistortion.for_unit(seed)
+        err = calibration_error(
+            calfile.load(cal_path),
+            hard_iron_ut=board.hard_iron_ut,
+            soft_iron=board.soft_iron,
+            field_ut=site.intensity_ut,
+            inclination_deg=site.inclination_deg,
+        )
+        # the radio's mean field while streaming is a hard iron the fit rightly includes
+        v_fit = np.array(result["hard_iron_uT"])
+        r = board.radio_interference_ut
+        dv = v_fit - board.hard_iron_ut
+        beside_radio = float(np.linalg.norm(dv - (dv @ r) / (r @ r) * r))
+        hard.append(err.hard_iron_ut)
+        soft.append(err.soft_iron_pct)
+        cpu.append(cpu_s)
+        rows.append(
+            Row(
+                f"emulator figure-eight 45 s at 50 Hz, seed {seed}: verdict, model",
+                f"{result['verdict']}, {result['model']}; hard iron {err.hard_iron_ut:.3f} uT "
+                f"({beside_radio:.3f} uT beside the radio's mean field), soft iron "
+                f"{err.soft_iron_pct:.3f} %, heading error {err.heading_error_deg:.2f} deg "
+                f"true / {result['predicted_heading_error_deg']:.2f} deg predicted, "
+                f"CPU {cpu_s:.2f} s",
+                "good or acceptable",
+                f"compass-studio stream --sim --scenario figure-eight --rate 50 --mode raw "
+                f"--duration 45 --seed {seed} --out R.csv; compass-studio calibrate --input "
+                f"R.csv --location {TAMPERE_LAT_LON} --json --out CAL.json",
+            )
+        )
+    rows.append(
+        Row(
+            f"... median over {len(seeds)} emulator recordings: hard iron / soft iron / CPU",
+            f"{np.median(hard):.3f} uT / {np.median(soft):.3f} % / {np.median(cpu):.2f} s",
+            "hard <= 0.03 uT, soft <= 0.12 % (without radio interference)",
+            "bash scripts/bench.sh --only calibration-v2",
+        )
+    )
+    rows += _bench_long_recording(tmp)
+    rows += _bench_live_200hz()
+    return rows
+
+
+_NUMPY_REFERENCE = """
+import sys, numpy as np
+d = np.loadtxt(sys.argv[1], delimiter=",", comments="#", skiprows=1, usecols=(4, 5, 6))
+c = d.mean(0); s = np.sqrt(((d - c) ** 2).sum(1).mean()); u = (d - c) / s
+x, y, z = u.T
+D = np.column_stack([x*x, y*y, z*z, 2*x*y, 2*x*z, 2*y*z, x, y, z, np.ones(len(u))])
+print(np.linalg.svd(D, full_matrices=False)[2][-1])
+"""
+
+
+def _bench_long_recording(tmp: Path) -> list[Row]:
+    rec = simulate("figure-eight", rate_hz=50, duration_s=600, seed=7, noise_ut=0.35)
+    src = tmp / "fig8-10min.csv"
+    write_raw_recording(
+        src, RawRecording(rec.t_s, rec.accel_mps2, rec.gyro_radps, rec.mag_ut, {"rate": "50"})
+    )
+    cpu0 = child_cpu_s()
+    _, ref_wall_s = run([sys.executable, "-c", _NUMPY_REFERENCE, str(src)])
+    ref_cpu_s = child_cpu_s() - cpu0
+    cpu0 = child_cpu_s()
+    start = time.perf_counter()
+    result, _, _ = _calibrate_cli(tmp, src)
+    wall_s = time.perf_counter() - start
+    cpu_s = child_cpu_s() - cpu0
+    command = "compass-studio calibrate --input FIG8-10MIN.csv --json"
+    return [
+        Row(
+            "calibrate --input of a 10-minute recording at 50 Hz (30,000 rows), whole command",
+            f"{wall_s:.2f} s wall, {cpu_s:.2f} s CPU ({result['verdict']}); fresh Python with "
+            f"numpy.loadtxt + one 10-parameter fit: {ref_wall_s:.2f} s wall, {ref_cpu_s:.2f} s "
+            f"CPU; ratio {wall_s / ref_wall_s:.1f}x wall",
+            "<= 3x the numpy reference",
+            command,
+        )
+    ]
+
+
+def _bench_live_200hz() -> list[Row]:
+    """The live calibrator fed a 10-minute 200 Hz stream in 0.25 s packets' worth, as the
+    studio does: CPU per second of stream, early and late (it must not grow)."""
+    rec = simulate("figure-eight", rate_hz=200, duration_s=600, seed=3, noise_ut=0.35)
+    counts = rec.counts()
+    mag_ut = counts.mag.astype(np.float64) * MAG_UT_PER_COUNT
+    step = 50
+    cpu_marks: list[tuple[float, float]] = []
+    refits = 0
+    with LiveCalibrator(expected=expected_field(61.4978, 23.7610)) as live:
+        start = time.process_time()
+        for k in range(0, len(rec.t_s), step):
+            sl = slice(k, k + step)
+            future = live.feed(mag_ut[sl], rec.accel_mps2[sl], rec.t_s[sl], counts.saturated[sl])
+            if future is not None:
+                future.result(timeout=30)
+                refits += 1
+            cpu_marks.append((float(rec.t_s[sl][-1]), time.process_time() - start))
+        final = live.snapshot
+    t = np.array(cpu_marks)
+
+    def share(t0: float, t1: float) -> float:
+        a, b = np.interp([t0, t1], t[:, 0], t[:, 1])
+        return 100.0 * (b - a) / (t1 - t0)
+
+    kept = final.samples_kept if final else 0
+    fitted = final.samples_fitted if final else 0
+    return [
+        Row(
+            "live calibrator at 200 Hz, refit every 0.25 s (10-minute figure-eight)",
+            f"{share(10, 70):.1f} % of a core in minute 1, {share(530, 590):.1f} % in minute 9;"
+            f" {refits} refits, {kept} samples kept, {fitted} fitted",
+            "cheap per refit, not growing with the stream",
+            "bash scripts/bench.sh --only calibration-v2",
+        )
+    ]
+
+
+def _validation_runs() -> list[tuple[str, float, int, float]]:
+    """(scenario, duration s, seed, noise uT): every run its own seed (its own noise)."""
+    runs = [("figure-eight", 45.0, 100 + i, n) for i, n in enumerate([0.2, 0.35, 0.6, 1.0] * 10)]
+    runs += [("figure-eight", d, 200 + i, 0.35) for i, d in enumerate([3, 5, 8, 12, 20] * 4)]
+    runs += [("wrist-walk", 45.0, 300 + i, n) for i, n in enumerate([0.35, 1.0] * 3)]
+    runs += [("turntable", 45.0, 400 + i, 0.35) for i in range(3)]
+    runs += [("magnet-approach", 60.0, 500 + i, 0.35) for i in range(2)]
+    runs += [("static-flat", 20.0, 600 + i, 0.35) for i in range(2)]
+    return runs
+
+
+def bench_predictor() -> list[Row]:
+    """The predicted heading error against the true one (emulator ground truth) over many runs:
+    each recording fed to the live calibrator whole, then its final fit."""
+    site = expected_field(61.4978, 23.7610)
+    table: dict[str, list[tuple[str, float, float]]] = {}
+    for scenario, duration_s, seed, noise_ut in _validation_runs():
+        rec = simulate(scenario, rate_hz=50, duration_s=duration_s, seed=seed, noise_ut=noise_ut)
+        counts = rec.counts()
+        mag_ut = counts.mag.astype(np.float64) * MAG_UT_PER_COUNT
+        with LiveCalibrator(expected=site) as live:
+            live.feed(mag_ut, rec.accel_mps2, rec.t_s, counts.saturated)
+            snap = live.refit_now().result(timeout=60)
+        assert snap is not None
+        report = snap.report
+        key = f"{scenario} {duration_s:g} s, {noise_ut:g} uT"
+        true_deg = predicted_deg = math.nan
+        if report.fit is not None:
+            true_deg = calibration_error(
+                report.fit,
+                hard_iron_ut=rec.truth.board.hard_iron_ut,
+                soft_iron=rec.truth.board.soft_iron,
+                field_ut=site.intensity_ut,
+                inclination_deg=site.inclination_deg,
+            ).heading_error_deg
+            predicted_deg = report.figures.predicted_heading_error_deg or math.inf
+        table.setdefault(key, []).append((report.verdict.value, true_deg, predicted_deg))
+    rows: list[Row] = []
+    command = "bash scripts/bench.sh --only predictor"
+    total = covered = tight = accepted_n = 0
+    for key, runs in table.items():
+        accepted = [r for r in runs if r[0] in ("good", "acceptable")]
+        verdicts = ", ".join(f"{v} {sum(r[0] == v for r in runs)}" for v in _VERDICTS)
+        cov = sum(t <= p for _, t, p in accepted)
+        tgt = sum(p <= 3 * t + 0.1 for _, t, p in accepted)
+        total += len(runs)
+        accepted_n += len(accepted)
+        covered += cov
+        tight += tgt
+        worst = max((t for _, t, _ in accepted), default=math.nan)
+        rows.append(
+            Row(
+                f"predictor, {key} ({len(runs)} runs)",
+                f"{verdicts}; of accepted: true <= predicted {cov}/{len(accepted)}, predicted "
+                f"<= 3 true + 0.1 deg {tgt}/{len(accepted)}; worst true {worst:.2f} deg",
+                "",
+                command,
+            )
+        )
+    rows.append(
+        Row(
+            f"predictor, all {total} runs: accepted fits whose true heading error <= predicted",
+            f"{covered}/{accepted_n} ({100 * covered / max(accepted_n, 1):.0f} %); predicted <= "
+            f"3 x true + 0.1 deg: {tight}/{accepted_n}",
+            ">= 95 %; all",
+            command,
+        )
+    )
+    return rows
+
+
+_VERDICTS = ("good", "acceptable", "poor", "refused")
+
+
 def bench_c_sizes() -> list[Row]:
     proc, _ = run(["bash", str(REPO / "firmware_sim" / "c" / "check.sh")])
     sizes = re.findall(r"^\s*(\d+)\s+(\d+)\s+(\d+)\s+\d+\s+[0-9a-f]+\s+(\S+)$", proc.stdout, re.M)
@@ -297,6 +523,8 @@ BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "calibration": lambda tmp, a: bench_calibration(tmp, range(a.seeds)),
     "live": lambda _tmp, a: bench_live_calibration(range(a.seeds)),
     "firmware": lambda _tmp, _a: bench_c_sizes(),
+    "calibration-v2": lambda tmp, a: bench_calibration_v2(tmp, range(1, a.seeds + 1)),
+    "predictor": lambda _tmp, _a: bench_predictor(),
 }
 
 

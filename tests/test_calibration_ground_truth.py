@@ -267,3 +267,35 @@ def test_interference_monitor_on_a_live_window(figure_eight: Recording) -> None:
     )
     assert flagged_at
     assert all(active[0] <= t <= active[-1] + 1.0 for t in flagged_at)
+
+
+def test_all_sample_fit_meets_the_accuracy_goal_on_45_s_figure_eights() -> None:
+    """Median over five seeds: hard iron <= 0.03 uT, soft iron <= 0.12 %, good or acceptable,
+    and the true heading error within 3 x the predicted one (docs: heading_error.py)."""
+    hard, soft = [], []
+    for seed in range(5):
+        rec = simulate("figure-eight", rate_hz=RATE_HZ, duration_s=45.0, seed=seed, noise_ut=0.35)
+        mag, saturated = _sensor_ut(rec)
+        report = _live_fit(rec, mag, saturated).report
+        board = rec.truth.board
+        assert report.fit is not None and report.fit.model is FitModel.ELLIPSOID
+        err = calibration_error(
+            report.fit,
+            hard_iron_ut=board.hard_iron_ut,
+            soft_iron=board.soft_iron,
+            field_ut=rec.truth.earth.intensity_ut,
+            inclination_deg=TAMPERE.inclination_deg,
+        )
+        predicted = report.figures.predicted_heading_error_deg
+        print(
+            f"\nseed {seed}: hard iron {err.hard_iron_ut:.3f} uT, soft iron "
+            f"{err.soft_iron_pct:.3f} %, heading error {err.heading_error_deg:.3f} deg true, "
+            f"{predicted} deg predicted; {report.summary()}"
+        )
+        assert report.verdict in (Verdict.GOOD, Verdict.ACCEPTABLE)
+        assert report.figures.samples_fitted == len(rec) - int(saturated.sum())
+        assert predicted is not None and err.heading_error_deg <= 3 * predicted
+        hard.append(err.hard_iron_ut)
+        soft.append(err.soft_iron_pct)
+    assert float(np.median(hard)) <= 0.03
+    assert float(np.median(soft)) <= 0.12

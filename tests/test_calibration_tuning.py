@@ -1,13 +1,11 @@
-"""The gates' tuning data: replay figure-eight recordings through the live calibrator every
+"""The verdict's tuning data: replay figure-eight recordings through the live calibrator every
 0.25 s and compare every fit with the board's true distortion (prints the table behind the
-values documented in compass_studio/calibration/quality.py).
+values documented in compass_studio/calibration/quality.py and heading_error.py).
 
 Default: 3 seeds at 0.35 uT noise. `--slow`: 20 seeds at 0.35 uT and 10 at 1 uT.
 """
 
 from __future__ import annotations
-
-import itertools
 
 import numpy as np
 import pytest
@@ -19,11 +17,12 @@ from firmware_sim.physics import simulate
 from protocol import MAG_UT_PER_COUNT
 
 TAMPERE = expected_field(61.4978, 23.7610)
-GAP_BINS = (0, 15, 20, 25, 30, 35, 40, 45, 50, 101)
 
 
 def _sweep(seeds: range, noise_ut: float) -> None:
-    rows: list[tuple[float, float, bool]] = []  # gaps %, field error uT, accepted
+    # per fit: field error uT, true heading error deg, predicted deg, predicted field error uT,
+    # accepted
+    rows: list[tuple[float, float, float, float, bool]] = []
     final_accepted = 0
     first_accept_s: list[float] = []
     for seed in seeds:
@@ -44,8 +43,18 @@ def _sweep(seeds: range, noise_ut: float) -> None:
                     hard_iron_ut=board.hard_iron_ut,
                     soft_iron=board.soft_iron,
                     field_ut=rec.truth.earth.intensity_ut,
-                ).field_error_ut
-                rows.append((snap.report.figures.gaps_pct, err, snap.report.accepted))
+                    inclination_deg=TAMPERE.inclination_deg,
+                )
+                f = snap.report.figures
+                rows.append(
+                    (
+                        err.field_error_ut,
+                        err.heading_error_deg,
+                        f.predicted_heading_error_deg or np.inf,
+                        f.predicted_field_error_ut or np.inf,
+                        snap.report.accepted,
+                    )
+                )
                 if snap.report.accepted and first is None:
                     first = snap.stream_time_s
             last = live.snapshot
@@ -53,26 +62,24 @@ def _sweep(seeds: range, noise_ut: float) -> None:
         if first is not None:
             first_accept_s.append(first)
     a = np.array(rows)
-    accepted = a[:, 2] > 0
+    accepted = a[:, 4] > 0
+    trusted = a[:, 3] <= DEFAULT_GATES.refuse_field_uncertainty_ut
+    covered = float(np.mean(a[accepted, 1] <= a[accepted, 2]))
     print(
         f"\nnoise {noise_ut} uT, seeds {seeds.start}-{seeds.stop - 1}: {len(a)} fits, "
-        f"{int(accepted.sum())} accepted, worst accepted {a[accepted, 1].max():.2f} uT off, "
+        f"{int(accepted.sum())} accepted, worst accepted {a[accepted, 0].max():.2f} uT off, "
         f"first acceptance at {min(first_accept_s):.1f}-{max(first_accept_s):.1f} s, "
-        f"{final_accepted}/{len(seeds)} accepted at 30 s"
+        f"{final_accepted}/{len(seeds)} accepted at 30 s; true heading error within the "
+        f"predicted in {100 * covered:.0f} % of accepted fits; fits past the partial-arc "
+        f"check: worst {a[trusted, 0].max():.2f} uT; refused by it: worst "
+        f"{a[~trusted, 0].max():.1f} uT"
     )
-    for lo, hi in itertools.pairwise(GAP_BINS):
-        m = (a[:, 0] >= lo) & (a[:, 0] < hi)
-        if m.any():
-            print(
-                f"  gaps {lo:3d}-{hi:3d} %: {int(m.sum()):4d} fits, worst {a[m, 1].max():8.2f} uT"
-                f", accepted {int((m & accepted).sum())}"
-            )
     assert accepted.any()
-    assert a[accepted, 1].max() <= 2.0
+    assert a[accepted, 0].max() <= 2.0  # no accepted fit is ever more than 2 uT off
     assert final_accepted == len(seeds)
-    trusted = a[:, 0] <= DEFAULT_GATES.refuse_gaps_pct
-    assert a[trusted, 1].max() <= 2.0  # every fit that passed the coverage gate was close
-    assert a[~trusted, 1].max() > 2.0  # and the gate did keep bad fits out
+    assert covered >= 0.8  # the prediction bounds the true error (95 % nominal; generous)
+    assert a[trusted, 0].max() <= 2.0  # every fit that passed the partial-arc check was close
+    assert a[~trusted, 0].max() > 2.0  # and the check did keep bad fits out
 
 
 def test_gate_tuning_quick() -> None:

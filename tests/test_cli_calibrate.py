@@ -26,6 +26,8 @@ JSON_KEYS = {
     "hard_iron_uT",
     "soft_iron",
     "written",
+    "predicted_heading_error_deg",
+    "predicted_heading_rms_deg",
 }
 
 
@@ -71,6 +73,7 @@ def test_calibrate_recording_json_recovers_board(
     w_inv /= np.cbrt(np.linalg.det(w_inv))
     assert np.abs(np.array(result["soft_iron"]) - w_inv).max() < 0.01
     assert 45.0 < result["field_uT"] < 60.0
+    assert 0.0 < result["predicted_heading_rms_deg"] <= result["predicted_heading_error_deg"]
     # exported file and stored record
     cal = calfile.load(out)
     assert np.allclose(cal.offset_ut, result["hard_iron_uT"], atol=1e-5)

@@ -139,4 +139,3 @@ def _fit_failed(exc: FitError) -> Reason:
         "rotate the unit slowly through every orientation (a figure-eight in the air)",
         refuses=True,
     )
-

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+
 from compass_studio.calibration.model import (
     FitModel,
     FitResult,

@@ -202,11 +202,9 @@ class LiveCalibrator:
         """Rows the fit must not see: flagged saturated (any axis), or at the sensor's limit."""
         if saturated is not None:
             flags = np.asarray(saturated, dtype=bool).reshape(len(mags), -1)
-            out: npt.NDArray[np.bool_] = flags.any(axis=1)
-            return out
+            return np.asarray(flags.any(axis=1), dtype=bool)
         if self._saturation_ut is not None:
-            limit: npt.NDArray[np.bool_] = np.any(np.abs(mags) >= self._saturation_ut, axis=1)
-            return limit
+            return np.asarray(np.any(np.abs(mags) >= self._saturation_ut, axis=1), dtype=bool)
         return np.zeros(len(mags), dtype=bool)
 
     def _refit(

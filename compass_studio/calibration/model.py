@@ -267,6 +267,7 @@ class QualityReport:
         f = self.figures
         parts = [f"model {self.fit.model.value if self.fit else '-'}"]
         for label, value, unit, digits in (
+            ("predicted heading error", f.predicted_heading_error_deg, "deg", 2),
             ("gaps", f.gaps_pct, "%", 1),
             ("variance", f.variance_pct, "%", 2),
             ("wobble", f.wobble_pct, "%", 2),

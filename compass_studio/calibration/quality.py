@@ -89,8 +89,12 @@ class Gates:
     refuse_field_uncertainty_ut: float = 1.0
     #: a safety net only (the prediction judges the fit): nearly no direction covered
     refuse_gaps_pct: float = 95.0
-    #: the residual a steady field leaves (guidance: above it, interference is suspected)
-    steady_rms_residual_ut: float = 1.5
+    #: guidance only (the studio grades these figures beside the verdict; they do not gate it)
+    gaps_pct: Limit = Limit(15.0, 20.0, 35.0, 40.0)
+    variance_pct: Limit = Limit(2.5, 3.0, 4.5, 5.0)
+    wobble_pct: Limit = Limit(5.0, 6.0, 12.0, 15.0)
+    fit_error_pct: Limit = Limit(2.5, 3.0, 5.0, 6.0)
+    rms_residual_ut: Limit = Limit(1.5, 2.0, 3.0, 3.5)
     dip_deviation_deg: Limit = Limit(3.0, 4.0, 6.0, 7.0)
     field_min_ut: float = 10.0
     field_max_ut: float = 90.0
@@ -118,6 +122,7 @@ class Prediction:
     heading: HeadingPrediction
     full_model_field_error_ut: float
     inclination_deg: float
+
 
 _COVERAGE_HINT = "rotate the unit slowly through every orientation (a figure-eight in the air)"
 _STEADY_HINT = (
@@ -380,12 +385,10 @@ def _finite_or_inf(value: float | None) -> float:
     return value if value is not None and math.isfinite(value) else math.inf
 
 
-def _heading_hint(
-    figures: QualityFigures, coverage: CoverageReport | None, gates: Gates
-) -> str:
+def _heading_hint(figures: QualityFigures, coverage: CoverageReport | None, gates: Gates) -> str:
     """What lowers the predicted error: a steadier field, the missing orientations, or time."""
     if math.isfinite(figures.rms_residual_ut) and (
-        figures.rms_residual_ut > gates.steady_rms_residual_ut
+        figures.rms_residual_ut > gates.rms_residual_ut.good_enter
     ):
         return _STEADY_HINT
     if coverage is not None and coverage.hint:

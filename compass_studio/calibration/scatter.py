@@ -28,7 +28,6 @@ in a `FitUncertainty`, which `heading_error.predict` propagates to the heading.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -219,7 +218,7 @@ def _sphere(s: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float
         xtx_inv = np.linalg.inv(xtx)
     except np.linalg.LinAlgError:
         raise FitError("the samples do not span a sphere: rotate the unit more") from None
-    rss = max(yty - 2.0 * beta @ xty + beta @ xtx @ beta, 0.0)
+    rss = max(float(yty - 2.0 * beta @ xty + beta @ xtx @ beta), 0.0)
     v = beta[:3] / 2.0
     b2 = float(beta[3] + v @ v)
     if not b2 > 0.0:
@@ -229,7 +228,7 @@ def _sphere(s: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float
     rows = (vectors * np.sqrt(np.clip(values, 0.0, None))).T
     fit_error_pct = 100.0 * math.sqrt(rss / n) / (2.0 * b2)
     rel_rms = math.sqrt(rss / n) / (2.0 * b2)
-    return beta, rows, fit_error_pct, rel_rms
+    return np.asarray(beta, dtype=np.float64), rows, fit_error_pct, rel_rms
 
 
 def _quadric(s: FloatArray, n: int, model: FitModel) -> tuple[FloatArray, FloatArray, float, float]:

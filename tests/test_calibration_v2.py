@@ -1,0 +1,255 @@
+"""All-sample fits from the scatter matrix, the predicted heading error, the bulk sample
+selection, the live calibrator's bounded state, the record table's new columns, and the
+prediction through the installed console script (synthetic data and the emulator's physics)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+
+from compass_studio.calibration import (
+    FitError,
+    FitModel,
+    LiveCalibrator,
+    SampleSelector,
+    Verdict,
+    calfile,
+    calibrate,
+    expected_field,
+    fit,
+    fit_scatter,
+    scatter_of,
+    true_heading_error_deg,
+)
+from compass_studio.calibration.heading_error import predict
+from compass_studio.calibration.records import RecordStore, make_table
+from compass_studio.calibration.scatter import ScatterAccumulator
+from compass_studio.recording import write_raw_recording
+from firmware_sim.physics import simulate
+from tests.support.cli import raw_from_sim, run_cli
+
+B_UT = 50.0
+V_UT = np.array([35.0, -620.0, 80.0])
+W = np.array([[1.04, 0.02, -0.015], [0.02, 0.97, 0.01], [-0.015, 0.01, 1.0]])
+W = W / np.cbrt(np.linalg.det(W))
+INCLINATION_DEG = 74.4
+
+
+def _sphere(n: int, rng: np.random.Generator, noise_ut: float = 0.35) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return (B_UT * d) @ W.T + V_UT + rng.normal(scale=noise_ut, size=d.shape)
+
+
+@pytest.mark.parametrize("model", [FitModel.HARD_IRON, FitModel.DIAGONAL, FitModel.ELLIPSOID])
+def test_scatter_fit_equals_the_algebraic_fit_of_the_samples(model: FitModel) -> None:
+    raw = _sphere(3000, np.random.default_rng(int(model)))
+    direct = fit(raw, model, refine=False)
+    from_sums = fit_scatter(scatter_of(raw), model)
+    print(f"\n{int(model)}: V {from_sums.offset} vs {direct.offset}")
+    assert np.allclose(from_sums.offset, direct.offset, atol=1e-6)
+    assert np.allclose(
+        from_sums.soft_iron_inverse_matrix, direct.soft_iron_inverse_matrix, atol=1e-8
+    )
+    assert from_sums.field_ut == pytest.approx(direct.field_ut, rel=1e-9)
+    assert from_sums.fit_error_pct == pytest.approx(direct.fit_error_pct, rel=1e-6)
+    assert from_sums.rms_residual_ut == pytest.approx(direct.rms_residual_ut, rel=0.05)
+    assert from_sums.sample_count == 3000
+
+
+def test_accumulating_in_chunks_is_one_pass_over_everything() -> None:
+    raw = _sphere(20000, np.random.default_rng(1))
+    acc = ScatterAccumulator()
+    for chunk in np.array_split(raw, 397):
+        acc.add(chunk)
+    acc.add(np.full((5, 3), np.nan))  # skipped, not counted
+    chunked = fit_scatter(acc.snapshot(), FitModel.ELLIPSOID)
+    whole = fit_scatter(scatter_of(raw), FitModel.ELLIPSOID)
+    assert len(acc) == 20000
+    assert acc.snapshot().matrix.shape == (10, 10)  # what is kept does not grow
+    assert np.allclose(chunked.offset, whole.offset, atol=1e-7)
+    assert np.abs(chunked.offset - V_UT).max() < 0.05
+
+
+def test_degenerate_scatter_fits_say_what_is_wrong() -> None:
+    with pytest.raises(FitError, match="same point"):
+        fit_scatter(scatter_of(np.tile([10.0, 20.0, 30.0], (50, 1))), FitModel.ELLIPSOID)
+    with pytest.raises(FitError, match="at least 10"):
+        fit_scatter(scatter_of(np.eye(3)), FitModel.ELLIPSOID)
+
+
+def test_predicted_heading_error_bounds_the_true_one() -> None:
+    """Many noise draws of one motion: the 95 % prediction covers the true worst heading error
+    in most of them and is never wildly pessimistic."""
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(1500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    clean = (B_UT * d) @ W.T + V_UT
+    covered = tight = 0
+    draws = 60
+    for _ in range(draws):
+        result = fit_scatter(scatter_of(clean + rng.normal(scale=0.35, size=clean.shape)), 10)
+        predicted = predict(result, INCLINATION_DEG)
+        true_deg = true_heading_error_deg(
+            result.offset,
+            result.soft_iron_inverse_matrix,
+            hard_iron_ut=V_UT,
+            soft_iron=W,
+            field_ut=B_UT,
+            inclination_deg=INCLINATION_DEG,
+        )
+        assert 0.0 < predicted.rms_deg < predicted.worst_deg
+        covered += true_deg <= predicted.worst_deg
+        tight += predicted.worst_deg <= 3 * true_deg + 0.1
+    print(f"\ntrue <= predicted in {covered}/{draws}, predicted <= 3 true + 0.1 in {tight}")
+    assert covered >= 0.85 * draws
+    assert tight >= 0.9 * draws
+
+
+def test_a_simpler_model_carries_the_distortion_it_leaves() -> None:
+    """Against the 10-parameter fit as reference, a 4-parameter fit of a board with soft iron
+    is predicted to be worse by about what it really leaves, so the richer model wins."""
+    raw = _sphere(2000, np.random.default_rng(3))
+    scat = scatter_of(raw)
+    full = fit_scatter(scat, FitModel.ELLIPSOID)
+    hard = fit_scatter(scat, FitModel.HARD_IRON)
+    truth = {"hard_iron_ut": V_UT, "soft_iron": W, "field_ut": B_UT}
+    true_hard = true_heading_error_deg(
+        hard.offset, hard.soft_iron_inverse_matrix, inclination_deg=INCLINATION_DEG, **truth
+    )
+    pred_hard = predict(hard, INCLINATION_DEG, reference=full).worst_deg
+    pred_full = predict(full, INCLINATION_DEG).worst_deg
+    print(
+        f"\n4-parameter: {true_hard:.2f} deg true, {pred_hard:.2f} predicted; 10: {pred_full:.2f}"
+    )
+    assert true_hard > 1.0
+    assert 0.8 * true_hard < pred_hard < 1.5 * true_hard
+    assert pred_full < pred_hard
+    sel = SampleSelector()
+    sel.offer_many(raw)
+    report = calibrate(sel.snapshot(), scatter=scat)
+    assert report.fit is not None and report.fit.model is FitModel.ELLIPSOID
+    assert report.verdict is Verdict.GOOD
+
+
+def test_a_board_without_soft_iron_may_keep_the_simpler_model() -> None:
+    rng = np.random.default_rng(8)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    raw = B_UT * d + V_UT + rng.normal(scale=0.35, size=d.shape)
+    sel = SampleSelector()
+    sel.offer_many(raw)
+    report = calibrate(sel.snapshot(), scatter=scatter_of(raw))
+    assert report.accepted and report.fit is not None
+    print(f"\nno soft iron: {report.summary()}")
+    # whichever model won, it is the one with the lowest predicted error and it is accurate
+    assert np.abs(report.fit.offset - V_UT).max() < 0.05
+
+
+def test_bulk_offer_counts_everything_and_keeps_a_covering_set() -> None:
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=45.0, seed=2, noise_ut=0.35)
+    counts = rec.counts()
+    mag = counts.mag * 0.1
+    one_by_one, bulk = SampleSelector(), SampleSelector()
+    for k in range(0, len(rec), 50):  # live-sized blocks take the one-by-one path
+        sl = slice(k, k + 50)
+        one_by_one.offer_many(mag[sl], rec.accel_mps2[sl], rec.t_s[sl], counts.saturated[sl])
+    bulk.offer_many(mag, rec.accel_mps2, rec.t_s, counts.saturated)
+    a, b = one_by_one.snapshot(), bulk.snapshot()
+    print(f"\nkept one by one {len(a)}, in bulk {len(b)} of {len(rec)}")
+    assert a.offered == b.offered == len(rec)
+    assert a.saturated_per_axis == b.saturated_per_axis
+    assert 0.7 * len(a) <= len(b) <= min(1.3 * len(a), bulk.capacity)
+    # every kept sample is a measured one, never an average
+    measured = {tuple(row) for row in np.round(mag, 6)}
+    assert all(tuple(row) in measured for row in np.round(b.mag_ut, 6))
+
+
+def test_live_calibrator_fits_every_sample_with_bounded_state() -> None:
+    rec = simulate("figure-eight", rate_hz=200.0, duration_s=40.0, seed=4, noise_ut=0.35)
+    counts = rec.counts()
+    mag = counts.mag * 0.1
+    site = expected_field(61.4978, 23.7610)
+    refits = 0
+    with LiveCalibrator(expected=site, capacity=300) as live:
+        for k in range(0, len(rec), 50):
+            sl = slice(k, k + 50)
+            future = live.feed(mag[sl], rec.accel_mps2[sl], rec.t_s[sl], counts.saturated[sl])
+            if future is not None:
+                future.result(timeout=30)
+                refits += 1
+        snap = live.refit_now().result(timeout=30)
+        assert snap is not None
+        live.reset()
+        assert live.snapshot is None
+    unsaturated = len(rec) - int(counts.saturated.sum())
+    print(f"\n{refits} refits; kept {snap.samples_kept}, fitted {snap.samples_fitted}")
+    assert refits >= 100
+    assert snap.samples_kept <= 300
+    assert snap.samples_fitted == snap.report.figures.samples_fitted == unsaturated
+    assert snap.report.accepted
+    assert snap.report.figures.predicted_heading_error_deg is not None
+
+
+def test_an_older_record_table_gets_the_new_columns(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    engine = sa.create_engine(url)
+    metadata = sa.MetaData()
+    new = make_table(sa.MetaData())
+    old_cols = [
+        sa.Column(c.name, c.type, primary_key=c.primary_key, nullable=c.nullable)
+        for c in new.columns
+        if not c.name.startswith("predicted_")
+    ]
+    sa.Table(new.name, metadata, *old_cols).create(engine)
+    engine.dispose()
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=30.0, seed=0, noise_ut=0.35)
+    mag = rec.counts().mag * 0.1
+    sel = SampleSelector()
+    sel.offer_many(mag)
+    report = calibrate(sel.snapshot(), scatter=scatter_of(mag))
+    from compass_studio.calibration import record_from_report
+
+    with RecordStore(url) as store:
+        store.add(record_from_report(report, serial=7))
+        (stored,) = store.list()
+    assert stored.predicted_heading_error_deg == pytest.approx(
+        report.figures.predicted_heading_error_deg
+    )
+
+
+def test_prediction_through_the_console_script(tmp_path: Path) -> None:
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=45.0, seed=11, noise_ut=0.35)
+    path = tmp_path / "fig8.csv"
+    write_raw_recording(path, raw_from_sim(rec))
+    out = tmp_path / "cal.json"
+    db = f"sqlite:///{tmp_path / 'r.db'}"
+    args = ("calibrate", "--input", path, "--location", "61.4978,23.7610", "--records", db)
+    proc, _ = run_cli(*args, "--out", out, "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    board = rec.truth.board
+    true_deg = true_heading_error_deg(
+        result["hard_iron_uT"],
+        result["soft_iron"],
+        hard_iron_ut=board.hard_iron_ut,
+        soft_iron=board.soft_iron,
+        field_ut=rec.truth.earth.intensity_ut,
+        inclination_deg=rec.truth.earth.inclination_deg,
+    )
+    predicted = result["predicted_heading_error_deg"]
+    print(f"\n{result['verdict']}: true {true_deg:.3f} deg, predicted {predicted:.3f} deg")
+    assert result["verdict"] == "good"
+    assert true_deg <= 3 * predicted and predicted <= 3 * true_deg + 0.1
+    quality = calfile.load(out).quality
+    assert quality["predicted_heading_error_deg"] == pytest.approx(predicted, rel=1e-5)
+    with RecordStore(db) as store:
+        assert store.list()[0].predicted_heading_rms_deg == pytest.approx(
+            result["predicted_heading_rms_deg"], rel=1e-5
+        )
+    human, _ = run_cli(*args)
+    assert "heading error" in human.stdout and "predicted, 95 %" in human.stdout
