@@ -355,7 +355,14 @@ def bench_calibration_v2(tmp: Path, seeds: range) -> list[Row]:
 
 _NUMPY_REFERENCE = """
 import sys, numpy as np
-d = np.loadtxt(sys.argv[1], delimiter=",", comments="#", skiprows=1, usecols=(4, 5, 6))
+with open(sys.argv[1]) as f:
+    skip = 0
+    for line in f:
+        skip += 1
+        if not line.startswith("#"):
+            break
+cols = [line.strip().split(",").index(c) for c in ("mx_uT", "my_uT", "mz_uT")]
+d = np.loadtxt(sys.argv[1], delimiter=",", skiprows=skip, usecols=cols)
 c = d.mean(0); s = np.sqrt(((d - c) ** 2).sum(1).mean()); u = (d - c) / s
 x, y, z = u.T
 D = np.column_stack([x*x, y*y, z*z, 2*x*y, 2*x*z, 2*y*z, x, y, z, np.ones(len(u))])

@@ -3,8 +3,14 @@ thread, read immutable snapshots.
 
 Owns `LiveCalibrator` and `LiveSnapshot`.
 
+What a refit sees: every unsaturated sample fed since the last `reset()`, through the scatter
+matrix (`scatter.ScatterAccumulator`: 100 numbers, a rank-one update per sample), and the
+selector's bounded set of distinct samples (coverage, the dip, the views). So a refit costs the
+same after ten seconds as after ten minutes, and nothing grows with the stream.
+
 Threads: `feed()`, `reset()`, `refit_now()` and `close()` are called from ONE caller thread (the
-asyncio loop's, or the CLI's); they only touch the sample selector and are cheap. Every refit
+asyncio loop's, or the CLI's); they only touch the selector and the sums and are cheap. A
+recording may be fed whole in one call (the selector thins long blocks at once). Every refit
 (`engine.calibrate`) runs on a `concurrent.futures` executor (by default a private
 one-thread pool), at most one at a time; its result is published as a new `LiveSnapshot` under a
 lock, so `snapshot` / `accepted` may be read from any thread (the GUI pulls them on its display

@@ -1,43 +1,37 @@
 """Quality gates and the verdict: good / acceptable / poor / refused, with reasons and hints.
 
-Owns `Gates` (every threshold, with the values tuned on the emulator's ground truth) and
-`assess()`, which turns a fit, its coverage and the samples behind it into a `QualityReport`.
-Pure functions (the live calibrator runs them on its worker thread).
+Owns `Gates` (every threshold), `Prediction` and `assess()`, which turns a fit, its predicted
+heading error, its coverage and the samples behind it into a `QualityReport`. Pure functions
+(the live calibrator runs them on its worker thread).
 
-Order of judgement (coverage is judged BEFORE the fit is trusted, see `engine.calibrate`):
-1. refusals: too few samples, coverage gaps above `refuse_gaps_pct`, the fit failed, field
-   outside 10-90 uT, field more than 30 % from the World Magnetic Model (location given), dip
-   angle far from the model's inclination, soft-iron diagonal outside 0.2-5 or an off-diagonal
-   of 1 or more, saturation in more than 1 % of the samples;
-2. graded figures (gaps, variance, wobble, fit error, RMS residual, dip deviation) against
-   good and acceptable limits, each with an enter and an exit value (hysteresis): a fit is
-   GOOD when every figure is within its good enter limit, and stays GOOD until a figure passes
-   its good exit limit; likewise for ACCEPTABLE; otherwise POOR.
+Order of judgement:
+1. refusals, whatever the prediction says: too few distinct samples, a partial arc (the full
+   model's predicted field error above `refuse_field_uncertainty_ut` at 95 %: the data do not
+   pin the ellipsoid down), the fit failed, field outside 10-90 uT, field more than 30 % from
+   the World Magnetic Model (location given), dip angle far from the model's inclination (or,
+   without a location, varying between poses), soft-iron diagonal outside 0.2-5 or an
+   off-diagonal of 1 or more, saturation in more than 1 % of the samples, and, as a last safety
+   net only, coverage gaps above `refuse_gaps_pct` (95 %);
+2. the grade follows the predicted heading error (95 %, worst over the poses; heading_error.py):
+   GOOD at most 0.5 deg, ACCEPTABLE at most 1.5 deg, POOR above, each with an exit value
+   (hysteresis: a GOOD fit stays GOOD up to 0.6 deg, an ACCEPTABLE one up to 1.8 deg); the dip's
+   deviation from the model (or its spread without a location) is graded beside it.
+Coverage, variance, wobble, fit error and RMS residual are figures for the technician (their
+`Gates` limits colour them in the studio); they no longer grade the fit: on the emulator a
+45 s figure-eight with 27-39 % of MotionCal's regions empty calibrates to 0.03 uT.
 
-Tuned values (`DEFAULT_GATES`), measured on `simulate("figure-eight")`, 30 s at 50 Hz,
-quantised to 0.1 uT counts, replayed through the live calibrator every 0.25 s and compared with
-the board's true distortion (tests/test_calibration_tuning.py; `--slow` for all seeds):
-- coverage decides trust: with 0.35 uT noise (seeds 0-19, 1210 fits) every fit whose gaps were
-  at most 45 % was within 0.38 uT of the truth (field error over all directions), while fits
-  with gaps of 45-50 % were up to 3.2 uT off and beyond 50 % up to 1052 uT off (1 uT noise,
-  seeds 0-9: 0.66 uT / 3.2 uT / 2059 uT). Hence `refuse_gaps_pct` = 45.
-- gaps: GOOD below 15 % (leave above 20 %), MotionCal's values; ACCEPTABLE below 35 % (leave
-  above 40 %).
-- wobble (centroid bias) did not track the error at all once gaps were below 45 % (0.4-22 %
-  with errors under 0.4 uT; MotionCal's 4 % gate was missed by good fits, as the prior-art
-  notes say): GOOD below 5 % (6 %), ACCEPTABLE below 12 % (15 %).
-- variance and fit error: a correct 10-parameter fit shows variance ~0.7 % (fit error ~0.35 %)
-  at 0.35 uT noise and ~2.0 % (1.0 %) at 1 uT noise; GOOD below 2.5 % (3 %), ACCEPTABLE below
-  MotionCal's 4.5 % / 5 % (5 / 6 % for the fit error). A simpler model than asked for must stay
-  below 1 % variance (`lower_model_variance_pct`, see engine.py).
-- RMS residual: GOOD below 1.5 uT (ArduPilot's default 16 mGauss), ACCEPTABLE below 3 uT.
-- dip: deviation from the model's inclination GOOD below 3 deg, ACCEPTABLE below 6 deg, refused
-  beyond 15 deg (measured dip on the figure-eight: 73.6-74.4 deg against WMM 74.4 deg).
-  Without a location the dip's spread between poses is graded instead: GOOD below 5 deg,
-  ACCEPTABLE below 8 deg, refused beyond 20 deg (the figure-eight's own accelerations give a
-  spread of 2.5-3.9 deg with a correct calibration).
-Outcome with these gates: the worst ACCEPTED fit was 0.26 uT off (0.61 uT at 1 uT noise), the
-first acceptance came after 10-16 s of figure-eight, and every 30 s run ended accepted.
+Tuned on `simulate("figure-eight")` at 50 Hz, quantised to 0.1 uT, replayed through the live
+calibrator every 0.25 s and compared with the board's true distortion
+(tests/test_calibration_tuning.py; `--slow` for 20 seeds at 0.35 uT and 10 at 1 uT):
+- partial arc: fits whose full-model predicted field error was at most 1 uT were within
+  1.3 uT of the truth (field error over all directions), the ones above it up to 13 uT off;
+  no fit of fewer than `min_samples[ELLIPSOID]` distinct samples is trusted (nothing bounds the
+  soft iron a simpler model leaves);
+- outcome: the worst ACCEPTED fit was 0.38 uT off, the first acceptance came after 5-6 s of
+  figure-eight (0.35 uT noise; 14 s at 1 uT), and every run ended accepted;
+- the dip limits are unchanged: measured dip on the figure-eight 73.6-74.4 deg against WMM
+  74.4 deg; without a location the figure-eight's own accelerations give a spread of 2.5-3.9
+  deg with a correct calibration.
 """
 
 from __future__ import annotations
