@@ -521,6 +521,18 @@ class StreamSession:
 
     # ---------------------------------------------------------------- reconnect
 
+    def declare_link_lost(self, reason: str) -> None:
+        """The caller knows the link is gone (its transport process died) before any
+        disconnect event: handle it as one (reconnect on the schedule)."""
+        if self._client is not None and self.state not in (
+            SessionState.IDLE,
+            SessionState.CLOSED,
+            SessionState.RECONNECTING,
+        ):
+            log.warning("link lost: %s", reason)
+            self.last_reconnect_error = reason
+            self._on_disconnected(self._client)
+
     def _on_disconnected(self, _client: BleakClient) -> None:
         if self._closing or self.state in (SessionState.CLOSED, SessionState.RECONNECTING):
             return
@@ -582,6 +594,11 @@ class StreamSession:
     def _mark_back(self) -> None:
         if self.outages and self.outages[-1][1] is None:
             self.outages[-1] = (self.outages[-1][0], self._loop_time())
+
+    @property
+    def last_arrival_s(self) -> float:
+        """Loop time the newest heading packet arrived (NaN: none yet)."""
+        return self._last_arrival_s
 
     @property
     def reconnecting(self) -> bool:
