@@ -261,8 +261,9 @@ def calibrate_gyro(
         [g[h.start : h.stop] - g[h.start : h.stop].mean(axis=0) for h in found]
     )
     noise = centred.std(axis=0)
+    reasons: tuple[str, ...] = ()
     if still_s >= 5.0:
-        verdict, reasons = Verdict.GOOD, ()
+        verdict = Verdict.GOOD
     elif still_s >= 2.0:
         verdict, reasons = Verdict.ACCEPTABLE, (f"only {still_s:.1f} s still (5 s for good)",)
     else:
