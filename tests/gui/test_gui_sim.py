@@ -97,8 +97,8 @@ async def test_scan_connect_stream_calibrate_write(
             f"{snap.report.summary()}; coverage {covered}/100; verdict label '{verdict}'; "
             f"heading points {window.heading_plot.points_drawn}; stats {stats}"
         )
-        assert covered >= 50
-        assert window.heading_plot.points_drawn > 100
+        assert covered >= 30  # accepted on its predicted heading error, before every region fills
+        await wait_until(lambda: window.heading_plot.points_drawn > 100, 10, "100 headings")
         assert window.heading_plot.readout.text().endswith(("N", "E", "S", "W"))
         assert window.calibration_panel.table.rowCount() >= 9
         assert "Bc = W⁻¹ (Br − V)" in window.calibration_panel.model.text()
