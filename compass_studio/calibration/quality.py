@@ -24,11 +24,13 @@ Tuned on `simulate("figure-eight")` at 50 Hz, quantised to 0.1 uT, replayed thro
 calibrator every 0.25 s and compared with the board's true distortion
 (tests/test_calibration_tuning.py; `--slow` for 20 seeds at 0.35 uT and 10 at 1 uT):
 - partial arc: fits whose full-model predicted field error was at most 1 uT were within
-  1.3 uT of the truth (field error over all directions), the ones above it up to 13 uT off;
+  1.23 uT of the truth (field error over all directions), the ones above it up to 25 uT off;
   no fit of fewer than `min_samples[ELLIPSOID]` distinct samples is trusted (nothing bounds the
   soft iron a simpler model leaves);
-- outcome: the worst ACCEPTED fit was 0.38 uT off, the first acceptance came after 5-6 s of
-  figure-eight (0.35 uT noise; 14 s at 1 uT), and every run ended accepted;
+- outcome: the worst ACCEPTED fit was 0.49 uT off (0.37 uT at 1 uT noise), the first
+  acceptance came after 4.3-6.7 s of figure-eight (11-15 s at 1 uT), every run ended accepted,
+  and the true heading error was within the predicted one in 94 % of the accepted refits
+  (93 % at 1 uT);
 - the dip limits are unchanged: measured dip on the figure-eight 73.6-74.4 deg against WMM
   74.4 deg; without a location the figure-eight's own accelerations give a spread of 2.5-3.9
   deg with a correct calibration.
