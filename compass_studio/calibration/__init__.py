@@ -56,6 +56,7 @@ if TYPE_CHECKING:
     from compass_studio.calibration.writeback import (
         StepResult,
         WriteBackReport,
+        discard_calibration,
         write_calibration,
     )
 
@@ -73,6 +74,7 @@ _LAZY = {
     "record_from_report": "records",
     "StepResult": "writeback",
     "WriteBackReport": "writeback",
+    "discard_calibration": "writeback",
     "write_calibration": "writeback",
 }
 
@@ -121,6 +123,7 @@ __all__ = [
     "assess",
     "calibrate",
     "coverage",
+    "discard_calibration",
     "expected_field",
     "fit",
     "fit_diagonal",
