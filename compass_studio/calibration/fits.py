@@ -8,7 +8,7 @@ Method, for every model:
    from it, so the solver works on numbers near 1 whatever the hard iron (several hundred uT on
    an Oloni board). Unscaled algebraic fits are measurably worse (prior-art notes).
 2. Algebraic fit: 4 parameters by linear least squares of ``|u|^2 = 2 V.u + (B^2 - V.V)``
-   (AN4246, the seed's eq. 11-14 with linear design-matrix entries); 7 and 10 parameters as the
+   (NXP AN4246, as the unit's own 4-parameter fit does); 7 and 10 parameters as the
    eigenvector of the smallest eigenvalue of ``D^T D`` (D = quadric monomials), as NXP does.
    The quadric ``(u - V)^T A (u - V) = 1`` gives ``A = (W^-1)^2 / B^2``:
    ``B = det(A)^(-1/6)``, ``W^-1 = B sqrtm(A)`` (symmetric, det 1).
@@ -18,6 +18,9 @@ Method, for every model:
 Fit error (%) uses NXP's definitions on the scaled data; the RMS residual (uT) is
 ``rms(|Bc| - B)`` over the samples.
 Raises `FitError` (a ValueError) with a clear message when the data cannot support the model.
+The engine and the live calibrator fit every sample through `scatter.py` instead: the same
+algebraic fits from accumulated sums, with their covariance, and without the refinement (which
+needs the samples; on 45 s figure-eights it changed the hard iron by under 0.002 uT).
 """
 
 from __future__ import annotations

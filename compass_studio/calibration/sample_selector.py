@@ -1,6 +1,6 @@
 """Which raw samples the fits see: a bounded set of well-separated, unaveraged samples.
 
-Owns `SampleSelector`. Rules (issue 5; NXP and ArduPilot do the same):
+Owns `SampleSelector`. Rules (NXP and ArduPilot do the same):
 - a raw sample is never averaged with another: it is kept as measured or dropped;
 - a sample closer than `min_separation_ut` (5 uT) to a kept one adds nothing and is dropped;
   once a centre estimate is known (`set_centre`, from the last fit), a sample whose direction
