@@ -20,7 +20,7 @@ Fit error (%) uses NXP's definitions on the scaled data; the RMS residual (uT) i
 Raises `FitError` (a ValueError) with a clear message when the data cannot support the model.
 The engine and the live calibrator fit every sample through `scatter.py` instead: the same
 algebraic fits from accumulated sums, with their covariance, and without the refinement (which
-needs the samples; on 45 s figure-eights it changed the hard iron by under 0.002 uT).
+needs the samples; on 45 s figure-eights it moves V by under 0.001 uT and W^-1 by 0.011 %).
 """
 
 from __future__ import annotations
