@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import io
+import itertools
 import math
 import os
 import tempfile
@@ -131,6 +131,13 @@ class HeadingTable:
 # atomic writing
 
 
+def _umask() -> int:
+    """The process's file creation mask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], *, buffer_bytes: int = -1) -> Iterator[IO[str]]:
     """Open a text file for writing that appears at `path` only if the block completes.
@@ -144,6 +151,8 @@ def atomic_open(path: str | os.PathLike[str], *, buffer_bytes: int = -1) -> Iter
     directory = target.parent if str(target.parent) else Path(".")
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     try:
+        if hasattr(os, "fchmod"):  # as open() would create it, not mkstemp's 0600
+            os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w", buffering=buffer_bytes, newline="", encoding="utf-8") as handle:
             yield handle
             handle.flush()
@@ -162,61 +171,22 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# reading
+# reading, a chunk of rows at a time
 
 
-@dataclass
-class _CsvBody:
-    metadata: dict[str, str]
-    header: list[str]
-    header_line: int
-    rows: list[list[str]]
-    first_row_line: int
+#: Rows per chunk when reading: memory stays bounded (a few MB a chunk) however big the file.
+DEFAULT_CHUNK_ROWS = 65536
 
 
-def _read_body(path: Path) -> _CsvBody:
+def _open_text(path: Path) -> IO[str]:
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.open("r", encoding="utf-8-sig", newline="")
     except FileNotFoundError:
         raise RecordingError(path, None, "file not found") from None
-    except UnicodeDecodeError as exc:
-        raise RecordingError(path, None, f"not UTF-8 text ({exc.reason})") from None
+    except IsADirectoryError:
+        raise RecordingError(path, None, "is a directory, not a file") from None
     except OSError as exc:
-        raise RecordingError(path, None, f"cannot read: {exc.strerror}") from None
-    lines = text.splitlines()
-    metadata: dict[str, str] = {}
-    index = 0
-    while index < len(lines) and (lines[index].startswith("#") or not lines[index].strip()):
-        line = lines[index]
-        if line.startswith("#"):
-            key, sep, value = line[1:].partition(":")
-            if sep and key.strip():
-                metadata[key.strip()] = value.strip()
-        index += 1
-    if index >= len(lines):
-        raise RecordingError(path, None, "empty file: no header row")
-    header_line = index + 1
-    reader = csv.reader(io.StringIO("\n".join(lines[index:])))
-    try:
-        header = [cell.strip() for cell in next(reader)]
-        rows = list(reader)
-    except csv.Error as exc:
-        raise RecordingError(path, header_line + reader.line_num - 1, f"bad CSV: {exc}") from None
-    if len(set(header)) != len(header):
-        dupes = sorted({name for name in header if header.count(name) > 1})
-        raise RecordingError(path, header_line, f"duplicate column(s): {', '.join(dupes)}")
-    # blank lines in the body are a problem (csv.reader yields [] for them) except at the end
-    while rows and not rows[-1]:
-        rows.pop()
-    if not rows:
-        raise RecordingError(path, header_line + 1, "no data rows after the header")
-    return _CsvBody(metadata, header, header_line, rows, header_line + 1)
-
-
-def _require_columns(path: Path, body: _CsvBody, required: Sequence[str]) -> None:
-    missing = [name for name in required if name not in body.header]
-    if missing:
-        raise RecordingError(path, body.header_line, f"missing column(s): {', '.join(missing)}")
+        raise RecordingError(path, None, f"cannot read: {exc.strerror or exc}") from None
 
 
 def _bad_cell(path: Path, line: int, column: str, cell: str) -> RecordingError:
@@ -231,145 +201,442 @@ def _bad_cell(path: Path, line: int, column: str, cell: str) -> RecordingError:
     return RecordingError(path, line, f"column {column}: not a finite number: {cell.strip()!r}")
 
 
-def _parse_columns(
-    path: Path,
-    body: _CsvBody,
-    columns: Sequence[str],
-    *,
-    optional: frozenset[str] = frozenset(),
-    group_optional: Sequence[Sequence[str]] = (),
-) -> FloatArray:
-    """Parse `columns` (all present in the header) into an (N, len(columns)) float array.
+@dataclass(frozen=True)
+class _Chunk:
+    values: FloatArray  # (n, len(columns))
+    line_numbers: npt.NDArray[np.int64]  # of each row, 1-based
+    cells: list[list[str]] | None  # every cell of each row (only when extras were asked for)
 
-    Cells of columns in `optional` may be empty (-> NaN). A group in `group_optional` may be empty
-    on a row only as a whole. Any other empty, non-numeric, NaN or infinite cell is an error.
+
+class _TableReader:
+    """A CSV table with `# key: value` metadata before the header, read in chunks of rows.
+
+    `#` lines after the header are accepted wherever they stand (a stream marks gaps and its
+    stop with them) and kept in `comments`, (line, text), at most `MAX_COMMENTS` of them.
+    Every problem is a `RecordingError` naming the file and line.
     """
-    positions = [body.header.index(name) for name in columns]
-    width = len(body.header)
-    out = np.empty((len(body.rows), len(columns)), dtype=np.float64)
-    group_idx = [[columns.index(name) for name in group] for group in group_optional]
-    in_group = {i for group in group_idx for i in group}
-    for r, row in enumerate(body.rows):
-        line = body.first_row_line + r
-        if len(row) != width:
-            if not row:
-                raise RecordingError(path, line, "blank line inside the data")
+
+    MAX_COMMENTS = 10000
+
+    def __init__(
+        self,
+        path: Path,
+        handle: IO[str],
+        *,
+        chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    ) -> None:
+        self.path = path
+        self._handle = handle
+        self.chunk_rows = max(1, int(chunk_rows))
+        self.metadata: dict[str, str] = {}
+        self.metadata_lines: dict[str, int] = {}
+        self.comments: list[tuple[int, str]] = []
+        self._line = 0  # lines consumed so far
+        self._pending_blank: int | None = None
+        self.header, self.header_line = self._read_preamble()
+        self.rows_read = 0
+
+    def _next_line(self) -> str | None:
+        try:
+            line = self._handle.readline()
+        except UnicodeDecodeError as exc:
             raise RecordingError(
-                path, line, f"expected {width} cells as in the header, found {len(row)}"
-            )
-        for c, pos in enumerate(positions):
-            cell = row[pos]
+                self.path, self._line + 1, f"not UTF-8 text ({exc.reason})"
+            ) from None
+        except OSError as exc:
+            raise RecordingError(self.path, None, f"cannot read: {exc.strerror or exc}") from None
+        if not line:
+            return None
+        self._line += 1
+        return line
+
+    def _read_preamble(self) -> tuple[list[str], int]:
+        while (line := self._next_line()) is not None:
+            text = line.strip()
+            if text.startswith("#"):
+                key, sep, value = text[1:].partition(":")
+                if sep and key.strip():
+                    self.metadata[key.strip()] = value.strip()
+                    self.metadata_lines[key.strip()] = self._line
+                continue
+            if not text:
+                continue
             try:
-                value = float(cell)
-            except ValueError:
-                if cell.strip() == "" and (columns[c] in optional or c in in_group):
-                    out[r, c] = math.nan
-                    continue
-                raise _bad_cell(path, line, columns[c], cell) from None
-            if not math.isfinite(value):
-                raise _bad_cell(path, line, columns[c], cell)
-            out[r, c] = value
-        for group in group_idx:
-            empty = [math.isnan(out[r, i]) for i in group]
-            if any(empty) and not all(empty):
-                names = ", ".join(columns[i] for i in group)
+                header = [cell.strip() for cell in next(csv.reader([line]))]
+            except csv.Error as exc:
+                raise RecordingError(self.path, self._line, f"bad CSV: {exc}") from None
+            if len(set(header)) != len(header):
+                dupes = sorted({name for name in header if header.count(name) > 1})
                 raise RecordingError(
-                    path, line, f"columns {names}: give all of them or leave all empty"
+                    self.path, self._line, f"duplicate column(s): {', '.join(dupes)}"
                 )
-    return out
+            return header, self._line
+        raise RecordingError(self.path, None, "empty file: no header row")
 
+    def require(self, required: Sequence[str]) -> None:
+        missing = [name for name in required if name not in self.header]
+        if missing:
+            raise RecordingError(
+                self.path, self.header_line, f"missing column(s): {', '.join(missing)}"
+            )
 
-def _check_time(path: Path, body: _CsvBody, t_s: FloatArray) -> None:
-    if t_s.shape[0] < 2:
-        return
-    steps = np.diff(t_s)
-    bad = np.nonzero(steps <= 0.0)[0]
-    if bad.size:
-        r = int(bad[0]) + 1
-        line = body.first_row_line + r
-        what = "goes backwards" if steps[r - 1] < 0 else "does not advance"
-        raise RecordingError(
-            path, line, f"time {what}: t_s {t_s[r]:.6g} after {t_s[r - 1]:.6g} on the line before"
+    def _read_lines(self) -> tuple[list[str], list[int], bool]:
+        """About `chunk_rows` more lines: the data lines, their numbers, and whether the file
+        ended (comments kept, blank lines checked: allowed only at the end of the file)."""
+        try:
+            batch = self._handle.readlines(self.chunk_rows * 64)
+        except UnicodeDecodeError as exc:
+            raise RecordingError(
+                self.path, self._line + 1, f"not UTF-8 text ({exc.reason})"
+            ) from None
+        except OSError as exc:
+            raise RecordingError(self.path, None, f"cannot read: {exc.strerror or exc}") from None
+        first = self._line + 1
+        self._line += len(batch)
+        numbers = list(range(first, first + len(batch)))
+        if not any(line[:1] in ("#", "\n", "\r", "") or not line.strip() for line in batch):
+            if batch and self._pending_blank is not None:
+                raise RecordingError(self.path, self._pending_blank, "blank line inside the data")
+            return batch, numbers, not batch
+        lines: list[str] = []
+        kept: list[int] = []
+        for number, line in zip(numbers, batch, strict=True):
+            text = line.strip()
+            if text.startswith("#"):
+                if len(self.comments) < self.MAX_COMMENTS:
+                    self.comments.append((number, text))
+                continue
+            if not text:
+                if self._pending_blank is None:
+                    self._pending_blank = number
+                continue
+            if self._pending_blank is not None:
+                raise RecordingError(self.path, self._pending_blank, "blank line inside the data")
+            lines.append(line)
+            kept.append(number)
+        return lines, kept, False
+
+    def chunks(
+        self,
+        columns: Sequence[str],
+        *,
+        optional: frozenset[str] = frozenset(),
+        group_optional: Sequence[Sequence[str]] = (),
+        keep_cells: bool = False,
+    ) -> Iterator[_Chunk]:
+        """The data rows in chunks: `columns` parsed to floats (see `_parse_slow`)."""
+        positions = [self.header.index(name) for name in columns]
+        while True:
+            lines: list[str] = []
+            numbers: list[int] = []
+            ended = False
+            while len(lines) < self.chunk_rows and not ended:
+                more, more_numbers, ended = self._read_lines()
+                lines += more
+                numbers += more_numbers
+            if not lines:
+                if self.rows_read == 0:
+                    raise RecordingError(
+                        self.path, self.header_line + 1, "no data rows after the header"
+                    )
+                return
+            chunk = self._parse(
+                lines, numbers, columns, positions, optional, group_optional, keep_cells
+            )
+            self.rows_read += len(lines)
+            yield chunk
+
+    def _parse(
+        self,
+        lines: list[str],
+        numbers: list[int],
+        columns: Sequence[str],
+        positions: list[int],
+        optional: frozenset[str],
+        group_optional: Sequence[Sequence[str]],
+        keep_cells: bool,
+    ) -> _Chunk:
+        width = len(self.header)
+        line_numbers = np.asarray(numbers, dtype=np.int64)
+        commas = set(map(str.count, lines, itertools.repeat(",")))
+        if not keep_cells and commas == {width - 1} and not any('"' in line for line in lines):
+            try:
+                values = np.loadtxt(
+                    lines,
+                    delimiter=",",
+                    usecols=positions,
+                    dtype=np.float64,
+                    ndmin=2,
+                    comments=None,
+                    quotechar=None,
+                )
+            except ValueError:
+                values = None
+            if values is not None and values.shape[0] == len(lines) and np.isfinite(values).all():
+                return _Chunk(values, line_numbers, None)
+        return self._parse_slow(
+            lines, line_numbers, columns, positions, optional, group_optional, keep_cells
         )
 
+    def _parse_slow(
+        self,
+        lines: list[str],
+        line_numbers: npt.NDArray[np.int64],
+        columns: Sequence[str],
+        positions: list[int],
+        optional: frozenset[str],
+        group_optional: Sequence[Sequence[str]],
+        keep_cells: bool,
+    ) -> _Chunk:
+        """Cell by cell: cells of `optional` columns may be empty (NaN); a group of
+        `group_optional` may be empty on a row only as a whole; anything else empty,
+        non-numeric, NaN or infinite is an error naming the line and column."""
+        path = self.path
+        width = len(self.header)
+        try:
+            rows = list(csv.reader(lines))
+        except csv.Error as exc:
+            raise RecordingError(path, int(line_numbers[0]), f"bad CSV: {exc}") from None
+        out = np.empty((len(rows), len(columns)), dtype=np.float64)
+        group_idx = [[columns.index(name) for name in group] for group in group_optional]
+        in_group = {i for group in group_idx for i in group}
+        for r, row in enumerate(rows):
+            line = int(line_numbers[r])
+            if len(row) != width:
+                raise RecordingError(
+                    path, line, f"expected {width} cells as in the header, found {len(row)}"
+                )
+            for c, pos in enumerate(positions):
+                cell = row[pos]
+                try:
+                    value = float(cell)
+                except ValueError:
+                    if cell.strip() == "" and (columns[c] in optional or c in in_group):
+                        out[r, c] = math.nan
+                        continue
+                    raise _bad_cell(path, line, columns[c], cell) from None
+                if not math.isfinite(value):
+                    raise _bad_cell(path, line, columns[c], cell)
+                out[r, c] = value
+            for group in group_idx:
+                empty = [math.isnan(out[r, i]) for i in group]
+                if any(empty) and not all(empty):
+                    names = ", ".join(columns[i] for i in group)
+                    raise RecordingError(
+                        path, line, f"columns {names}: give all of them or leave all empty"
+                    )
+        return _Chunk(out, line_numbers, rows if keep_cells else None)
 
-def _extras(body: _CsvBody, known: Sequence[str]) -> dict[str, tuple[str, ...]]:
-    extra: dict[str, tuple[str, ...]] = {}
-    for pos, name in enumerate(body.header):
-        if name not in known:
-            extra[name] = tuple(row[pos] for row in body.rows)
-    return extra
+
+class _TimeCheck:
+    """Time must advance from row to row (across chunks too); optionally by at most
+    `max_step_s` (a recording a unit streams has no such jumps)."""
+
+    def __init__(self, path: Path, max_step_s: float | None) -> None:
+        self.path = path
+        self.max_step_s = max_step_s
+        self.last_t: float | None = None
+        self.last_line = 0
+
+    def check(self, t_s: FloatArray, line_numbers: npt.NDArray[np.int64]) -> None:
+        if t_s.shape[0] == 0:
+            return
+        if self.last_t is not None:
+            t_all = np.concatenate([[self.last_t], t_s])
+            lines = np.concatenate([[self.last_line], line_numbers])
+        else:
+            t_all, lines = t_s, line_numbers
+        steps = np.diff(t_all)
+        bad = np.nonzero(steps <= 0.0)[0]
+        if bad.size:
+            r = int(bad[0]) + 1
+            what = "goes backwards" if steps[r - 1] < 0 else "does not advance"
+            raise RecordingError(
+                self.path,
+                int(lines[r]),
+                f"time {what}: t_s {t_all[r]:.6g} after {t_all[r - 1]:.6g} on the line before",
+            )
+        if self.max_step_s is not None:
+            jumps = np.nonzero(steps > self.max_step_s)[0]
+            if jumps.size:
+                r = int(jumps[0]) + 1
+                raise RecordingError(
+                    self.path,
+                    int(lines[r]),
+                    f"time jumps by {steps[r - 1]:.6g} s (t_s {t_all[r - 1]:.6g} to "
+                    f"{t_all[r]:.6g}); more than {self.max_step_s:g} s without samples is not "
+                    "one recording: cut it there",
+                )
+        self.last_t = float(t_all[-1])
+        self.last_line = int(lines[-1])
+
+
+class RawRecordingReader:
+    """A raw sensor recording read a chunk at a time (bounded memory for any file size).
+
+    `metadata` (and `metadata_lines`, where each key stood) is known once opened; iterate for
+    `RawRecording` chunks of at most `chunk_rows` rows (their `extra` only with `extras=True`).
+    `has_gyro_columns`: the file has the three gyro columns. `max_step_s` refuses a time step
+    longer than that. Use as a context manager (closes the file).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        chunk_rows: int = DEFAULT_CHUNK_ROWS,
+        extras: bool = False,
+        max_step_s: float | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self._handle = _open_text(self.path)
+        try:
+            self._table = _TableReader(self.path, self._handle, chunk_rows=chunk_rows)
+            self._table.require(RAW_REQUIRED_COLUMNS)
+            header = self._table.header
+            present = [name in header for name in GYRO_COLUMNS]
+            if any(present) and not all(present):
+                missing = [n for n, ok in zip(GYRO_COLUMNS, present, strict=True) if not ok]
+                raise RecordingError(
+                    self.path,
+                    self._table.header_line,
+                    f"missing column(s): {', '.join(missing)} (gyro is all or none)",
+                )
+        except BaseException:
+            self._handle.close()
+            raise
+        self.has_gyro_columns = all(present)
+        self.extras = extras
+        self.extra_columns = tuple(name for name in header if name not in RAW_COLUMNS)
+        self._time = _TimeCheck(self.path, max_step_s)
+
+    @property
+    def metadata(self) -> dict[str, str]:
+        return self._table.metadata
+
+    @property
+    def metadata_lines(self) -> dict[str, int]:
+        return self._table.metadata_lines
+
+    @property
+    def comments(self) -> list[tuple[int, str]]:
+        """`#` lines after the header read so far: (line, text)."""
+        return self._table.comments
+
+    def __enter__(self) -> RawRecordingReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._handle.close()
+
+    def __iter__(self) -> Iterator[RawRecording]:
+        columns = list(RAW_REQUIRED_COLUMNS) + (list(GYRO_COLUMNS) if self.has_gyro_columns else [])
+        groups = [GYRO_COLUMNS] if self.has_gyro_columns else []
+        header = self._table.header
+        extra_positions = [header.index(name) for name in self.extra_columns]
+        for chunk in self._table.chunks(columns, group_optional=groups, keep_cells=self.extras):
+            data = chunk.values
+            t_s = np.ascontiguousarray(data[:, 0])
+            self._time.check(t_s, chunk.line_numbers)
+            n = data.shape[0]
+            gyro = (
+                np.ascontiguousarray(data[:, 7:10])
+                if self.has_gyro_columns
+                else np.full((n, 3), math.nan)
+            )
+            extra: dict[str, tuple[str, ...]] = {}
+            if chunk.cells is not None:
+                for name, pos in zip(self.extra_columns, extra_positions, strict=True):
+                    extra[name] = tuple(row[pos] for row in chunk.cells)
+            yield RawRecording(
+                t_s=t_s,
+                accel_mps2=np.ascontiguousarray(data[:, 1:4]),
+                gyro_radps=gyro,
+                mag_ut=np.ascontiguousarray(data[:, 4:7]),
+                metadata=self.metadata,
+                extra=extra,
+            )
+
+
+def concatenate_raw(chunks: Sequence[RawRecording], metadata: Mapping[str, str]) -> RawRecording:
+    """One recording of consecutive chunks."""
+    names = list(chunks[0].extra) if chunks else []
+    return RawRecording(
+        t_s=np.concatenate([c.t_s for c in chunks]),
+        accel_mps2=np.concatenate([c.accel_mps2 for c in chunks]),
+        gyro_radps=np.concatenate([c.gyro_radps for c in chunks]),
+        mag_ut=np.concatenate([c.mag_ut for c in chunks]),
+        metadata=metadata,
+        extra={
+            name: tuple(itertools.chain.from_iterable(c.extra[name] for c in chunks))
+            for name in names
+        },
+    )
 
 
 def read_raw_recording(path: str | os.PathLike[str]) -> RawRecording:
-    """Read and validate a raw sensor recording; raises `RecordingError` on any problem."""
-    p = Path(path)
-    body = _read_body(p)
-    _require_columns(p, body, RAW_REQUIRED_COLUMNS)
-    present_gyro = [name in body.header for name in GYRO_COLUMNS]
-    if any(present_gyro) and not all(present_gyro):
-        missing = [n for n, ok in zip(GYRO_COLUMNS, present_gyro, strict=True) if not ok]
-        raise RecordingError(
-            p, body.header_line, f"missing column(s): {', '.join(missing)} (gyro is all or none)"
-        )
-    has_gyro_columns = all(present_gyro)
-    columns = list(RAW_REQUIRED_COLUMNS) + (list(GYRO_COLUMNS) if has_gyro_columns else [])
-    data = _parse_columns(
-        p, body, columns, group_optional=[GYRO_COLUMNS] if has_gyro_columns else []
-    )
-    t_s = np.ascontiguousarray(data[:, 0])
-    _check_time(p, body, t_s)
-    accel = np.ascontiguousarray(data[:, 1:4])
-    mag = np.ascontiguousarray(data[:, 4:7])
-    if has_gyro_columns:
-        gyro = np.ascontiguousarray(data[:, 7:10])
-    else:
-        gyro = np.full((len(body.rows), 3), math.nan)
-    return RawRecording(
-        t_s=t_s,
-        accel_mps2=accel,
-        gyro_radps=gyro,
-        mag_ut=mag,
-        metadata=body.metadata,
-        extra=_extras(body, RAW_COLUMNS),
-    )
+    """Read and validate a whole raw sensor recording (extra columns kept as text); raises
+    `RecordingError` on any problem. For big files iterate a `RawRecordingReader` instead."""
+    with RawRecordingReader(path, extras=True) as reader:
+        chunks = list(reader)
+        return concatenate_raw(chunks, reader.metadata)
 
 
 def read_heading_csv(path: str | os.PathLike[str]) -> HeadingTable:
     """Read and validate a heading CSV (replay output or heading stream)."""
     p = Path(path)
-    body = _read_body(p)
-    _require_columns(p, body, HEADING_COLUMNS)
-    data = _parse_columns(
-        p, body, HEADING_COLUMNS, optional=frozenset(HEADING_OPTIONAL_VALUE_COLUMNS)
+    with _open_text(p) as handle:
+        table = _TableReader(p, handle)
+        table.require(HEADING_COLUMNS)
+        time = _TimeCheck(p, None)
+        parts: list[FloatArray] = []
+        cells: list[list[str]] = []
+        for chunk in table.chunks(
+            HEADING_COLUMNS, optional=frozenset(HEADING_OPTIONAL_VALUE_COLUMNS), keep_cells=True
+        ):
+            data = chunk.values
+            time.check(data[:, 0], chunk.line_numbers)
+            _check_heading_values(p, data, chunk.line_numbers)
+            parts.append(data)
+            cells += chunk.cells or []
+        data = np.concatenate(parts)
+        header, metadata = table.header, table.metadata
+    extra = {
+        name: tuple(row[pos] for row in cells)
+        for pos, name in enumerate(header)
+        if name not in HEADING_COLUMNS
+    }
+    return HeadingTable(
+        t_s=np.ascontiguousarray(data[:, 0]),
+        heading_deg=np.ascontiguousarray(data[:, 1]),
+        roll_deg=np.ascontiguousarray(data[:, 2]),
+        pitch_deg=np.ascontiguousarray(data[:, 3]),
+        calibrated=data[:, 4].astype(bool),
+        fit_error_pct=np.ascontiguousarray(data[:, 5]),
+        field_ut=np.ascontiguousarray(data[:, 6]),
+        metadata=metadata,
+        extra=extra,
     )
-    t_s = np.ascontiguousarray(data[:, 0])
-    _check_time(p, body, t_s)
+
+
+def _check_heading_values(p: Path, data: FloatArray, lines: npt.NDArray[np.int64]) -> None:
     heading = data[:, 1]
     bad = np.nonzero(~((heading >= 0.0) & (heading < 360.0)) & ~np.isnan(heading))[0]
     if bad.size:
         r = int(bad[0])
         raise RecordingError(
-            p, body.first_row_line + r, f"column heading_deg: {heading[r]:.6g} is not in [0, 360)"
+            p, int(lines[r]), f"column heading_deg: {heading[r]:.6g} is not in [0, 360)"
         )
     calibrated = data[:, 4]
     bad = np.nonzero((calibrated != 0.0) & (calibrated != 1.0))[0]
     if bad.size:
         r = int(bad[0])
         raise RecordingError(
-            p, body.first_row_line + r, f"column calibrated: {calibrated[r]:.6g} is not 0 or 1"
+            p, int(lines[r]), f"column calibrated: {calibrated[r]:.6g} is not 0 or 1"
         )
-    return HeadingTable(
-        t_s=t_s,
-        heading_deg=np.ascontiguousarray(heading),
-        roll_deg=np.ascontiguousarray(data[:, 2]),
-        pitch_deg=np.ascontiguousarray(data[:, 3]),
-        calibrated=calibrated.astype(bool),
-        fit_error_pct=np.ascontiguousarray(data[:, 5]),
-        field_ut=np.ascontiguousarray(data[:, 6]),
-        metadata=body.metadata,
-        extra=_extras(body, HEADING_COLUMNS),
-    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -468,6 +735,19 @@ class _ChunkWriter:
         _write_metadata(handle, metadata)
         handle.write(",".join(header) + "\n")
 
+    def comment(self, text: str) -> None:
+        """A `# text` line after the rows so far (readers accept it wherever it stands)."""
+        if "\n" in text or "\r" in text:
+            raise ValueError(f"a comment line may not contain a newline: {text!r}")
+        self._handle.write(f"# {text}\n")
+
+    def flush(self) -> None:
+        """Hand the rows written so far to the operating system."""
+        self._handle.flush()
+
+    def fileno(self) -> int:
+        return self._handle.fileno()
+
     def _write_columns(
         self,
         columns: Sequence[tuple[npt.NDArray[np.generic] | Sequence[str], Callable[[object], str]]],
@@ -540,6 +820,9 @@ class HeadingCsvWriter(_ChunkWriter):
 
     def write(self, chunk: HeadingTable) -> None:
         """Append the chunk's rows (its `extra` must have exactly `extra_columns`)."""
+        if not self.extra_columns and not chunk.extra:
+            self._write_numeric(chunk)
+            return
         f6 = _float_fmt(".6f")
         f3 = _float_fmt(".3f")
         cols: list[tuple[npt.NDArray[np.generic] | Sequence[str], Callable[[object], str]]] = [
@@ -553,6 +836,47 @@ class HeadingCsvWriter(_ChunkWriter):
         ]
         cols += self._extra_columns(self.extra_columns, chunk.extra)
         self._write_columns(cols, len(chunk))
+
+    def _write_numeric(self, chunk: HeadingTable) -> None:
+        """The same cells, a row per format operation (replay writes millions of rows): NaN
+        is formatted as 'nan' and then removed (no other cell of these columns holds text)."""
+        n = len(chunk)
+        columns = (
+            chunk.t_s,
+            chunk.heading_deg,
+            chunk.roll_deg,
+            chunk.pitch_deg,
+            chunk.calibrated,
+            chunk.fit_error_pct,
+            chunk.field_ut,
+        )
+        for values in columns:
+            if len(values) != n:
+                raise ValueError(f"column length {len(values)} != {n} rows")
+        if n == 0:
+            return
+        heading = [_heading_number(v) for v in chunk.heading_deg.tolist()]
+        rows = zip(
+            chunk.t_s.tolist(),
+            heading,
+            chunk.roll_deg.tolist(),
+            chunk.pitch_deg.tolist(),
+            np.asarray(chunk.calibrated, dtype=bool).tolist(),
+            chunk.fit_error_pct.tolist(),
+            chunk.field_ut.tolist(),
+            strict=True,
+        )
+        fmt = "%.6f,%.3f,%.3f,%.3f,%d,%.3f,%.3f\n"
+        self._handle.write("".join([fmt % row for row in rows]).replace("nan", ""))
+        self.rows_written += n
+
+
+def _heading_number(v: float) -> float:
+    """`_heading_cell`'s value as a number (NaN stays NaN)."""
+    if math.isnan(v):
+        return v
+    v = round(v, 3) % 360.0
+    return v if v < 360.0 else 0.0
 
 
 @contextlib.contextmanager

@@ -1,10 +1,12 @@
 """Replay a raw sensor recording through the emulated sensor and the C firmware compass module.
 
-Owns the `replay` job of issue 6: physical units -> the sensor part's quantisation and saturation
+Owns the replay engine: physical units -> the sensor part's quantisation and saturation
 (`firmware_sim.physics.to_counts`) -> `firmware_sim.native.FirmwareCompass.update_batch`, from an
 uncalibrated start, exactly as a unit would compute its headings. Also owns the rate rules (the
-recording's own rate, or a linear resample to `--rate`). Pure, synchronous, no event loop; a
-10-minute 100 Hz recording replays in well under a second of firmware time.
+recording's own rate, or a linear resample to `--rate`). `Replayer` takes a recording a chunk
+at a time (`recording.RawRecordingReader`), so a file of any size replays in bounded memory;
+`replay()` is one chunk. Pure, synchronous, no event loop; a 10-minute 100 Hz recording replays
+in well under a second of firmware time.
 """
 
 from __future__ import annotations
@@ -107,21 +109,163 @@ def resample(recording: RawRecording, rate_hz: float) -> RawRecording:
     Gyro rows that were not measured stay not measured (NaN) where either neighbour was NaN.
     Extra columns are dropped (they do not survive resampling).
     """
-    t0 = float(recording.t_s[0])
-    span = float(recording.t_s[-1]) - t0
-    n = math.floor(span * rate_hz + 1e-9) + 1
-    t_new = t0 + np.arange(n) / rate_hz
-
-    def interp(values: FloatArray) -> FloatArray:
-        return np.column_stack([np.interp(t_new, recording.t_s, values[:, i]) for i in range(3)])
-
+    resampler = Resampler(rate_hz)
+    out = resampler.feed(recording)
     return RawRecording(
-        t_s=t_new,
-        accel_mps2=interp(recording.accel_mps2),
-        gyro_radps=interp(recording.gyro_radps),  # NaN propagates through np.interp
-        mag_ut=interp(recording.mag_ut),
+        t_s=out.t_s,
+        accel_mps2=out.accel_mps2,
+        gyro_radps=out.gyro_radps,
+        mag_ut=out.mag_ut,
         metadata={**recording.metadata, "rate": f"{rate_hz:g}"},
     )
+
+
+class Resampler:
+    """`resample` a chunk at a time: each chunk's grid points after the previous chunk's last
+    sample, interpolated with that sample carried over (the same values as one `resample`)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = float(rate_hz)
+        self._t0: float | None = None
+        self._next_k = 0
+        self._carry: RawRecording | None = None
+
+    def feed(self, chunk: RawRecording) -> RawRecording:
+        if len(chunk) == 0:
+            return chunk
+        if self._t0 is None:
+            self._t0 = float(chunk.t_s[0])
+        joined = chunk if self._carry is None else _join(self._carry, chunk)
+        last_k = math.floor((float(chunk.t_s[-1]) - self._t0) * self.rate_hz + 1e-9)
+        k = np.arange(self._next_k, last_k + 1)
+        self._next_k = last_k + 1
+        t_new = self._t0 + k / self.rate_hz
+        self._carry = _last_row(chunk)
+
+        def interp(values: FloatArray) -> FloatArray:
+            return np.column_stack([np.interp(t_new, joined.t_s, values[:, i]) for i in range(3)])
+
+        return RawRecording(
+            t_s=t_new,
+            accel_mps2=interp(joined.accel_mps2),
+            gyro_radps=interp(joined.gyro_radps),  # NaN propagates through np.interp
+            mag_ut=interp(joined.mag_ut),
+            metadata=chunk.metadata,
+        )
+
+
+def _last_row(rec: RawRecording) -> RawRecording:
+    return RawRecording(rec.t_s[-1:], rec.accel_mps2[-1:], rec.gyro_radps[-1:], rec.mag_ut[-1:])
+
+
+def _join(a: RawRecording, b: RawRecording) -> RawRecording:
+    return RawRecording(
+        np.concatenate([a.t_s, b.t_s]),
+        np.concatenate([a.accel_mps2, b.accel_mps2]),
+        np.concatenate([a.gyro_radps, b.gyro_radps]),
+        np.concatenate([a.mag_ut, b.mag_ut]),
+    )
+
+
+class Replayer:
+    """The emulated sensor and firmware compass, fed a recording a chunk at a time.
+
+    Construct it with the first chunk (the recording's rate comes from its timestamps, see
+    `firmware_rate_hz`); `feed` every chunk in order (the first one too) for the heading rows of
+    its samples. `gyro`: the recording has gyroscope columns (with `tilt="gyro"` they must hold
+    data). `metadata` is that of the output.
+    """
+
+    def __init__(
+        self,
+        first: RawRecording,
+        *,
+        filter_on: bool = True,
+        tilt: Tilt = "accel",
+        calibration: CalibrationChoice = "auto",
+        rate_hz: int | None = None,
+    ) -> None:
+        from firmware_sim.native import FirmwareCompass, FirmwareError
+
+        if len(first) == 0:
+            raise ReplayError("the recording has no samples")
+        if tilt not in ("accel", "gyro"):
+            raise ReplayError(f"tilt must be accel or gyro, not {tilt!r}")
+        self.rate_hz = firmware_rate_hz(first, rate_hz)
+        self.tilt = tilt
+        self._resampler: Resampler | None = None
+        if rate_hz is not None and abs(recording_rate_hz(first) - self.rate_hz) > (
+            RATE_TOLERANCE * self.rate_hz
+        ):
+            log.info("resampling from %.4g Hz to %d Hz", recording_rate_hz(first), self.rate_hz)
+            self._resampler = Resampler(self.rate_hz)
+        self._no_correction = calibration == "none"
+        self._error = FirmwareError
+        try:
+            # "none": the runtime hard-iron fit off and a stored identity calibration (V = 0,
+            # W^-1 = I), so every sample gets a heading from the uncorrected field.
+            self._compass = FirmwareCompass(
+                rate_hz=self.rate_hz,
+                filter_on=filter_on,
+                tilt=tilt,
+                runtime_fit=not self._no_correction,
+            )
+            self._compass.start()
+            if isinstance(calibration, StoredCalibration):
+                self._compass.set_stored_calibration(
+                    np.asarray(calibration.offset_ut, dtype=np.float64),
+                    np.asarray(calibration.soft_iron_inverse, dtype=np.float64),
+                )
+            elif self._no_correction:
+                self._compass.set_stored_calibration(np.zeros(3), np.eye(3))
+        except FirmwareError as exc:
+            raise ReplayError(f"firmware refused the replay: {exc}") from exc
+        self.metadata = {
+            "source": "compass-studio replay",
+            "rate": str(self.rate_hz),
+            "filter": "on" if filter_on else "off",
+            "tilt": tilt,
+            "calibration": calibration if isinstance(calibration, str) else "stored",
+        }
+        self.gyro_seen = False
+
+    def feed(self, chunk: RawRecording) -> HeadingTable:
+        """The heading rows of `chunk`'s samples (resampled first when asked)."""
+        from firmware_sim.physics import to_counts
+
+        if self._resampler is not None:
+            chunk = self._resampler.feed(chunk)
+        has_gyro = chunk.has_gyro
+        self.gyro_seen = self.gyro_seen or has_gyro
+        if self.tilt == "gyro" and not has_gyro and len(chunk):
+            raise ReplayError("--tilt gyro needs gyroscope columns (gx_radps..gz_radps) with data")
+        gyro_missing = ~np.all(np.isfinite(chunk.gyro_radps), axis=1)
+        gyro_in = np.where(gyro_missing[:, None], 0.0, chunk.gyro_radps)
+        counts = to_counts(chunk.accel_mps2, gyro_in, chunk.mag_ut)
+        gyro_counts = np.array(counts.gyro, dtype=np.int16, copy=True)
+        gyro_counts[gyro_missing] = GYRO_NOT_MEASURED
+        try:
+            out = self._compass.update_batch(
+                np.ascontiguousarray(counts.mag, dtype=np.int16),
+                np.ascontiguousarray(counts.accel, dtype=np.int16),
+                gyro_counts if has_gyro else None,
+            )
+        except self._error as exc:
+            raise ReplayError(f"firmware refused the replay: {exc}") from exc
+        calibrated = np.asarray(out.calibrated, dtype=bool)
+        if self._no_correction:
+            calibrated = np.zeros_like(calibrated)  # the identity is no calibration
+        heading = np.where(out.heading_valid, out.heading_deg, np.nan)
+        return HeadingTable(
+            t_s=np.asarray(chunk.t_s, dtype=np.float64),
+            heading_deg=np.asarray(heading, dtype=np.float64),
+            roll_deg=np.asarray(out.roll_deg, dtype=np.float64),
+            pitch_deg=np.asarray(out.pitch_deg, dtype=np.float64),
+            calibrated=calibrated,
+            fit_error_pct=np.asarray(out.fit_error_pct, dtype=np.float64),
+            field_ut=np.asarray(out.field_ut, dtype=np.float64),
+            metadata=self.metadata,
+        )
 
 
 def replay(
@@ -137,70 +281,9 @@ def replay(
     `calibration`: "auto" = the unit's own runtime hard-iron calibration from an uncalibrated
     start; a `StoredCalibration` = applied first, runtime calibration still on; "none" = no
     correction at all. `rate_hz` resamples the recording; without it the recording's own rate is
-    used and must be a whole number of Hz within 1-200.
+    used and must be a whole number of Hz within 1-200. (A `Replayer` fed the whole recording.)
     """
-    # Imported here so the CLI starts fast for the commands that do not replay.
-    from firmware_sim.native import FirmwareCompass, FirmwareError
-    from firmware_sim.physics import to_counts
-
-    if len(recording) == 0:
-        raise ReplayError("the recording has no samples")
-    if tilt not in ("accel", "gyro"):
-        raise ReplayError(f"tilt must be accel or gyro, not {tilt!r}")
-    rate = firmware_rate_hz(recording, rate_hz)
-    if rate_hz is not None and abs(recording_rate_hz(recording) - rate) > RATE_TOLERANCE * rate:
-        log.info("resampling from %.4g Hz to %d Hz", recording_rate_hz(recording), rate)
-        recording = resample(recording, rate)
-    if tilt == "gyro" and not recording.has_gyro:
-        raise ReplayError("--tilt gyro needs gyroscope columns (gx_radps..gz_radps) with data")
-
-    gyro_missing = ~np.all(np.isfinite(recording.gyro_radps), axis=1)
-    gyro_in = np.where(gyro_missing[:, None], 0.0, recording.gyro_radps)
-    counts = to_counts(recording.accel_mps2, gyro_in, recording.mag_ut)
-    gyro_counts = np.array(counts.gyro, dtype=np.int16, copy=True)
-    gyro_counts[gyro_missing] = GYRO_NOT_MEASURED
-
-    no_correction = calibration == "none"
-    try:
-        # "none": the runtime hard-iron fit off and a stored identity calibration (V = 0,
-        # W^-1 = I), so every sample gets a heading from the uncorrected field.
-        compass = FirmwareCompass(
-            rate_hz=rate, filter_on=filter_on, tilt=tilt, runtime_fit=not no_correction
-        )
-        compass.start()
-        if isinstance(calibration, StoredCalibration):
-            compass.set_stored_calibration(
-                np.asarray(calibration.offset_ut, dtype=np.float64),
-                np.asarray(calibration.soft_iron_inverse, dtype=np.float64),
-            )
-        elif no_correction:
-            compass.set_stored_calibration(np.zeros(3), np.eye(3))
-        out = compass.update_batch(
-            np.ascontiguousarray(counts.mag, dtype=np.int16),
-            np.ascontiguousarray(counts.accel, dtype=np.int16),
-            gyro_counts if recording.has_gyro else None,
-        )
-    except FirmwareError as exc:
-        raise ReplayError(f"firmware refused the replay: {exc}") from exc
-
-    calibrated = np.asarray(out.calibrated, dtype=bool)
-    field_ut = np.asarray(out.field_ut, dtype=np.float64)
-    if no_correction:
-        calibrated = np.zeros_like(calibrated)  # the identity is no calibration
-    heading = np.where(out.heading_valid, out.heading_deg, np.nan)
-    return HeadingTable(
-        t_s=np.asarray(recording.t_s, dtype=np.float64),
-        heading_deg=np.asarray(heading, dtype=np.float64),
-        roll_deg=np.asarray(out.roll_deg, dtype=np.float64),
-        pitch_deg=np.asarray(out.pitch_deg, dtype=np.float64),
-        calibrated=calibrated,
-        fit_error_pct=np.asarray(out.fit_error_pct, dtype=np.float64),
-        field_ut=field_ut,
-        metadata={
-            "source": "compass-studio replay",
-            "rate": str(rate),
-            "filter": "on" if filter_on else "off",
-            "tilt": tilt,
-            "calibration": calibration if isinstance(calibration, str) else "stored",
-        },
+    replayer = Replayer(
+        recording, filter_on=filter_on, tilt=tilt, calibration=calibration, rate_hz=rate_hz
     )
+    return replayer.feed(recording)

@@ -31,8 +31,12 @@ Pure and synchronous (numpy); the CLI's asyncio loop calls it between ring drain
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +53,7 @@ from protocol.scales import ACCEL_MPS2_PER_COUNT, GYRO_RADPS_PER_COUNT, MAG_UT_P
 
 __all__ = [
     "CLOCK_SETTLE_S",
+    "Gap",
     "MAX_PENDING_ROWS",
     "HeadingSink",
     "RawSink",
@@ -80,6 +85,51 @@ _S_FIT = STATUS_FIELDS.index("fit_error_pct")
 _S_FIELD = STATUS_FIELDS.index("field_ut")
 
 _ACCEL_UNITS = {"mps2": "mps2", "deg": "deg"}
+
+
+@dataclass(frozen=True)
+class Gap:
+    """Samples a stream did not deliver between two runs (a link loss): from `start_s` (the
+    first missing sample's t_s) to `end_s` (the next sample received), `lost` samples at the
+    configured rate. Written to the recording as `# gap: start_s=T0 end_s=T1 lost=N`."""
+
+    start_s: float
+    end_s: float
+    lost: int
+
+    def line(self) -> str:
+        return f"gap: start_s={self.start_s:.6f} end_s={self.end_s:.6f} lost={self.lost}"
+
+
+def _write_with_gaps(
+    writer: RawRecordingWriter | HeadingCsvWriter,
+    chunk_at: Callable[[int, int], RawRecording | HeadingTable],
+    n: int,
+    breaks: list[tuple[int, Gap]],
+) -> None:
+    """Write rows [0, n) of a chunk with each gap's line before the row it precedes."""
+    start = 0
+    for index, gap in breaks:
+        if index > start:
+            writer.write(chunk_at(start, index))  # type: ignore[arg-type]
+        writer.comment(gap.line())
+        start = index
+    if n > start:
+        writer.write(chunk_at(start, n))  # type: ignore[arg-type]
+
+
+_Table = TypeVar("_Table", RawRecording, HeadingTable)
+
+
+def _slice(chunk: _Table, a: int, b: int) -> _Table:
+    """Rows [a, b) of a chunk (arrays and extra columns alike)."""
+    changes: dict[str, object] = {}
+    for f in dataclasses.fields(chunk):
+        value = getattr(chunk, f.name)
+        if isinstance(value, np.ndarray):
+            changes[f.name] = value[a:b]
+    changes["extra"] = {name: cells[a:b] for name, cells in chunk.extra.items()}
+    return dataclasses.replace(chunk, **changes)  # type: ignore[arg-type]
 
 
 def _keys(rows: FloatArray) -> FloatArray:
@@ -181,16 +231,25 @@ class _RunClock:
         self.clock0 = math.inf
         self.offsets: dict[float, float] = {}
         self.held: FloatArray = np.empty((0, width))
+        #: t_s of the last row placed (NaN before the first)
+        self.last_t = math.nan
+        #: every change of run after the first: the samples between the runs' rows
+        self.gaps: list[Gap] = []
 
-    def feed(self, rows: FloatArray, *, final: bool = False) -> tuple[FloatArray, FloatArray]:
-        """(rows whose time is known, their t_s); `final`: no more rows will come."""
+    def feed(
+        self, rows: FloatArray, *, final: bool = False
+    ) -> tuple[FloatArray, FloatArray, list[tuple[int, Gap]]]:
+        """(rows whose time is known, their t_s, the gaps before rows at those indices);
+        `final`: no more rows will come."""
         if self.held.shape[0]:
             rows = np.concatenate([self.held, rows])
             self.held = self.held[:0]
         out_rows: list[FloatArray] = []
         out_t: list[FloatArray] = []
+        breaks: list[tuple[int, Gap]] = []
+        placed = 0
         if rows.shape[0] == 0:
-            return rows, np.empty(0)
+            return rows, np.empty(0), breaks
         runs = rows[:, 0]
         edges = np.flatnonzero(np.diff(runs)) + 1
         starts = [0, *edges.tolist()]
@@ -214,15 +273,36 @@ class _RunClock:
                 offset = float(np.min(group[:, self.arrival_col] - t)) - self.clock0
                 self.offsets[run] = offset
                 t = t + offset
+                gap = self.gap_to(float(t[0]))
+                if gap is not None:
+                    self.gaps.append(gap)
+                    breaks.append((placed, gap))
             out_rows.append(group)
             out_t.append(t)
+            placed += group.shape[0]
+            self.last_t = float(t[-1])
         if not out_rows:
-            return rows[:0], np.empty(0)
-        return np.concatenate(out_rows), np.concatenate(out_t)
+            return rows[:0], np.empty(0), breaks
+        return np.concatenate(out_rows), np.concatenate(out_t), breaks
+
+    def gap_to(self, next_t_s: float) -> Gap | None:
+        """The gap from the last row placed to a sample at `next_t_s` (None before any row)."""
+        if math.isnan(self.last_t):
+            return None
+        start_s = self.last_t + 1.0 / self.rate_hz
+        lost = max(0, round((next_t_s - start_s) * self.rate_hz))
+        return Gap(start_s=start_s, end_s=max(start_s, next_t_s), lost=lost)
+
+    def stream_time_s(self, loop_time_s: float) -> float:
+        """The t_s a sample arriving at `loop_time_s` in the first run would have."""
+        return loop_time_s - self.clock0 if math.isfinite(self.clock0) else math.nan
 
 
 class _Sink:
-    """Common bookkeeping: rows written, held-row accounting for the memory bound."""
+    """Common bookkeeping: rows written, held-row accounting for the memory bound, gaps."""
+
+    writer: RawRecordingWriter | HeadingCsvWriter
+    _clock: _RunClock
 
     def __init__(self) -> None:
         self.rows_written = 0
@@ -234,6 +314,25 @@ class _Sink:
 
     def _note_held(self) -> None:
         self.max_held_rows = max(self.max_held_rows, self.held_rows)
+
+    @property
+    def gaps(self) -> list[Gap]:
+        """The gaps between runs written so far."""
+        return self._clock.gaps
+
+    def close_gap(self, end_loop_s: float) -> Gap | None:
+        """After `finish`: the gap from the last row written to the stream time of
+        `end_loop_s` (the link was lost and the stream did not resume before the end), written
+        as the file's last gap line; None if nothing was written or no sample is missing."""
+        clock = self._clock
+        end_s = clock.stream_time_s(end_loop_s)
+        gap = clock.gap_to(end_s) if math.isfinite(end_s) else None
+        if gap is None or gap.lost == 0:
+            return None
+        clock.gaps.append(gap)
+        self.writer.comment(gap.line())
+        return gap
+
 
 
 class RawSink(_Sink):
@@ -290,7 +389,7 @@ class RawSink(_Sink):
             heading, _ = _lookup(ready, self._heads.rows, _H_HEADING)
             self._heads.drop_through(float(_keys(ready[-1:])[0]))
         ready = np.column_stack([ready, heading])
-        rows, t_s = self._clock.feed(ready, final=final)
+        rows, t_s, breaks = self._clock.feed(ready, final=final)
         self._note_held()
         if rows.shape[0] == 0:
             return
@@ -305,7 +404,7 @@ class RawSink(_Sink):
                 "heading_deg": tuple("" if math.isnan(h) else f"{h:.1f}" for h in heading_col),
             },
         )
-        self.writer.write(chunk)
+        _write_with_gaps(self.writer, lambda a, b: _slice(chunk, a, b), len(chunk), breaks)
         self.rows_written += len(chunk)
 
 
@@ -385,7 +484,7 @@ class HeadingSink(_Sink):
             status = self._status[idx][:, [_S_CAL, _S_FIT, _S_FIELD]]
             self._status = self._status[int(idx.max()) :]  # later packets arrive later
         ready = np.column_stack([ready, values, status])
-        rows, t_s = self._clock.feed(ready, final=final)
+        rows, t_s, breaks = self._clock.feed(ready, final=final)
         self._note_held()
         if rows.shape[0] == 0:
             return
@@ -411,5 +510,5 @@ class HeadingSink(_Sink):
             field_ut=rows[:, base + 5],
             extra=extra,
         )
-        self.writer.write(chunk)
+        _write_with_gaps(self.writer, lambda a, b: _slice(chunk, a, b), len(chunk), breaks)
         self.rows_written += len(chunk)

@@ -336,6 +336,27 @@ def test_chunked_writers_equal_the_whole_file_writers(tmp_path: Path, gyro: bool
             HeadingCsvWriter(handle, extra_columns=("t_s",))
 
 
+def _without_gap_lines(path: Path) -> bytes:
+    lines = path.read_bytes().splitlines(keepends=True)
+    return b"".join(line for line in lines if not line.startswith(b"# gap: "))
+
+
+def _check_one_gap_line(path: Path, sink: RawSink | HeadingSink, rate: int) -> None:
+    """The reconnect between the two runs is one `# gap:` line, in the data where it happened:
+    between the last row of the first run and the first of the second, with the samples the
+    time between them holds at the configured rate."""
+    lines = path.read_text().splitlines()
+    marks = [i for i, line in enumerate(lines) if line.startswith("# gap: ")]
+    assert len(marks) == 1 and len(sink.gaps) == 1
+    gap = sink.gaps[0]
+    assert lines[marks[0]] == f"# {gap.line()}"
+    before = float(lines[marks[0] - 1].split(",")[0])
+    after = float(lines[marks[0] + 1].split(",")[0])
+    assert gap.start_s == pytest.approx(before + 1 / rate)
+    assert gap.end_s == pytest.approx(after)
+    assert gap.lost == round((after - before) * rate) - 1 > 0
+
+
 @pytest.mark.parametrize("gyro", [True, False])
 def test_raw_stream_file_equals_the_all_at_the_end_file(tmp_path: Path, gyro: bool) -> None:
     rate = 100
@@ -348,7 +369,8 @@ def test_raw_stream_file_equals_the_all_at_the_end_file(tmp_path: Path, gyro: bo
         f"{sink.max_held_rows} held, {sink.left_out} after the last heading left out"
     )
     assert sink.rows_written == n_ref > 11000
-    assert (tmp_path / "stream.csv").read_bytes() == (tmp_path / "ref.csv").read_bytes()
+    assert _without_gap_lines(tmp_path / "stream.csv") == (tmp_path / "ref.csv").read_bytes()
+    _check_one_gap_line(tmp_path / "stream.csv", sink, rate)
     assert sink.left_out > 0
     assert sink.max_held_rows <= 200  # a few drains' worth at 100 Hz, not the recording
     rec = read_raw_recording(tmp_path / "stream.csv")
@@ -366,7 +388,8 @@ def test_heading_stream_file_equals_the_all_at_the_end_file(tmp_path: Path, mode
     )
     print(f"\nheading sink ({mode}): {sink.rows_written} rows, at most {sink.max_held_rows} held")
     assert sink.rows_written == n_ref > 5000
-    assert (tmp_path / "stream.csv").read_bytes() == (tmp_path / "ref.csv").read_bytes()
+    assert _without_gap_lines(tmp_path / "stream.csv") == (tmp_path / "ref.csv").read_bytes()
+    _check_one_gap_line(tmp_path / "stream.csv", sink, rate)
     assert sink.max_held_rows <= 100
     table = read_heading_csv(tmp_path / "stream.csv")
     assert table.calibrated.any() and np.isfinite(table.fit_error_pct).any()
