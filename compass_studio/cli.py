@@ -1,12 +1,14 @@
 """The `compass-studio` command line: scan, stream, calibrate, replay, records; no subcommand opens
 the GUI.
 
-Owns argument parsing (the command lines of issue 6 are a public contract), exit statuses
-(0 ok, 1 a job failed, e.g. no unit found or a refused calibration write, 2 bad input: an unusable
-file or argument, reported as one line naming the file, line and problem) and the printed
-output (human text, or one JSON object on stdout with `--json`). Jobs that talk BLE run on one
-asyncio loop created here with `asyncio.run` for the lifetime of the command. Status and
-diagnostics go to stderr through `logging`.
+Owns argument parsing (the README's command lines are a public contract), turning arguments
+into the jobs' options (`compass_studio.jobs`), printing their summaries (human text, or one
+JSON object on stdout with `--json`) and exit statuses: 0 ok, 1 a job failed (`JobFailed`: no
+unit, the link never came back, a record not stored, a refused write), 2 bad input (`BadInput`,
+and every argparse error), each reported as ONE line on stderr; 128 + the signal's number when
+SIGINT, SIGTERM or SIGHUP stopped a stream (its data kept). Jobs that talk BLE run on one
+asyncio loop created here with `asyncio.run` for the lifetime of the command; the stream's
+signal handlers are installed on it. Status and diagnostics go to stderr through `logging`.
 """
 
 from __future__ import annotations
@@ -16,26 +18,37 @@ import asyncio
 import json
 import logging
 import math
+import signal
 import sys
-from collections.abc import Coroutine, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, NoReturn, TypeVar
+from typing import TYPE_CHECKING, Any, NoReturn
+
+from compass_studio.jobs.common import NO_BLUETOOTH_STACK, check_duration, link_spec
+from compass_studio.jobs.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadInput, JobError
+
+if TYPE_CHECKING:
+    from compass_studio.jobs.calibrate import CalibrateSummary
+    from compass_studio.jobs.stream import StreamOptions, StreamSummary
+    from compass_studio.link import LinkSpec
+
+__all__ = ["NO_BLUETOOTH_STACK", "build_parser", "main"]
 
 log = logging.getLogger("compass_studio")
 
-T = TypeVar("T")
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
+#: The signals that stop a stream with its data kept (exit status 128 + the number).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-class UsageError(Exception):
-    """Bad input: printed as one line `compass-studio: error: ...`, exit status 2."""
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with every error as one line `compass-studio: error: ...` and exit status 2
+    (no usage block: `--help` shows it)."""
 
-
-class JobFailed(Exception):
-    """The job ran but did not succeed (no unit, link lost, write refused): exit status 1."""
+    def error(self, message: str) -> NoReturn:
+        prog = self.prog if self.prog.startswith("compass-studio") else "compass-studio"
+        command = prog.removeprefix("compass-studio").strip()
+        where = f"{command}: " if command else ""
+        _fail(f"{where}{' '.join(message.split())} (see --help)", EXIT_BAD_INPUT)
 
 
 # --------------------------------------------------------------------------------------------
@@ -56,6 +69,15 @@ def _positive_float(text: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
     return value
+
+
+def _seconds(text: str) -> float:
+    """A duration or timeout: positive, finite, at most a week."""
+    value = _positive_float(text)
+    try:
+        return check_duration("", value)
+    except BadInput:
+        raise argparse.ArgumentTypeError(f"at most a week (604800 s): {text!r}") from None
 
 
 def _serial(text: str) -> int:
@@ -106,7 +128,7 @@ def _add_link_options(parser: argparse.ArgumentParser, *, with_input: bool = Fal
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="compass-studio",
         description="Calibrate and stream Oloni BLE compasses. Without a command: open the GUI.",
     )
@@ -125,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     scan = sub.add_parser("scan", help="list units advertising the compass service")
     _add_link_options(scan)
-    scan.add_argument("--timeout", type=_positive_float, default=5.0, metavar="S")
+    scan.add_argument("--timeout", type=_seconds, default=5.0, metavar="S")
     scan.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
     stream = sub.add_parser("stream", help="stream from a unit and record it")
@@ -138,8 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     stream.add_argument(
         "--tilt", choices=("accel", "gyro"), default="accel", help="unit's tilt source"
     )
-    stream.add_argument("--duration", type=_positive_float, default=10.0, metavar="S")
-    stream.add_argument("--timeout", type=_positive_float, default=10.0, metavar="S")
+    stream.add_argument("--duration", type=_seconds, default=10.0, metavar="S")
+    stream.add_argument("--timeout", type=_seconds, default=10.0, metavar="S")
     stream.add_argument("--out", type=Path, required=True, metavar="FILE.csv")
     stream.add_argument("--json", action="store_true", help="summary as one JSON object")
 
@@ -147,8 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_link_options(cal, with_input=True)
     cal.add_argument("--address", metavar="A", help="unit address (default: the first found)")
     cal.add_argument("--rate", type=int, default=50, metavar="HZ", help="live stream rate")
-    cal.add_argument("--duration", type=_positive_float, default=30.0, metavar="S")
-    cal.add_argument("--timeout", type=_positive_float, default=10.0, metavar="S")
+    cal.add_argument("--duration", type=_seconds, default=30.0, metavar="S")
+    cal.add_argument("--timeout", type=_seconds, default=10.0, metavar="S")
     cal.add_argument("--location", type=_location, metavar="LAT,LON")
     cal.add_argument("--write", action="store_true", help="write to the unit, read back, commit")
     cal.add_argument("--out", type=Path, metavar="CAL.json", help="export the calibration")
@@ -193,139 +215,46 @@ def _fmt(value: float | None, spec: str = ".2f") -> str:
     return format(value, spec)
 
 
-# --------------------------------------------------------------------------------------------
-# replay
-
-
-def _load_calibration_choice(text: str) -> Any:
-    from compass_studio.replay import StoredCalibration
-
-    if text in ("auto", "none"):
-        return text
-    from compass_studio.calibration import calfile
-
-    path = Path(text)
-    try:
-        cal = calfile.load(path)
-    except FileNotFoundError:
-        raise UsageError(f"{path}: file not found") from None
-    except (ValueError, OSError) as exc:
-        message = str(exc)
-        raise UsageError(message if str(path) in message else f"{path}: {message}") from None
-    return StoredCalibration.from_arrays(cal.offset_ut, cal.soft_iron_inverse)
-
-
-def cmd_replay(args: argparse.Namespace) -> int:
-    import time
-
-    from compass_studio.recording import RecordingError, read_raw_recording, write_heading_csv
-    from compass_studio.replay import ReplayError, replay
-
-    start = time.perf_counter()
-    try:
-        recording = read_raw_recording(args.input)
-    except RecordingError as exc:
-        raise UsageError(str(exc)) from None
-    calibration = _load_calibration_choice(args.calibration)
-    meta = recording.metadata
-    filter_on = args.filter
-    if filter_on is None:
-        filter_on = meta.get("filter", "on").strip().lower() not in ("off", "0", "false")
-    tilt: Literal["accel", "gyro"] = "accel"
-    if (args.tilt or meta.get("tilt", "accel").strip()) == "gyro":
-        tilt = "gyro"
-    try:
-        table = replay(
-            recording, filter_on=filter_on, tilt=tilt, calibration=calibration, rate_hz=args.rate
-        )
-    except ReplayError as exc:
-        raise UsageError(f"{args.input}: {exc}") from None
-    unit_cal = meta.get("calibration", "").strip()
-    if args.calibration == "auto" and unit_cal not in ("", "none", "unknown"):
-        log.warning(
-            "%s: the unit was already calibrated (%s) when the recording started; the replay "
-            "starts uncalibrated, so its headings differ until its own calibration is ready",
-            args.input,
-            unit_cal,
-        )
-    metadata = {**table.metadata, "input": str(args.input)}
-    write_heading_csv(args.out, table, metadata=metadata)
-    log.info(
-        "replayed %d samples from %s to %s in %.2f s",
-        len(table),
-        args.input,
-        args.out,
-        time.perf_counter() - start,
-    )
-    return EXIT_OK
-
-
-# --------------------------------------------------------------------------------------------
-# scan / stream / calibrate (BLE jobs, one asyncio loop)
-
-
-async def _run_job(job: Coroutine[Any, Any, T]) -> T:
-    """Await a BLE job; link and session failures become JobFailed (exit status 1)."""
-    from bleak.exc import BleakError
-
-    from compass_studio.link import LinkError
-    from compass_studio.session import SessionError
-
-    try:
-        return await job
-    except (LinkError, SessionError, BleakError, TimeoutError) as exc:
-        raise JobFailed(_explain(exc)) from exc
-
-
-#: What the user is told when the OS stack cannot even be reached (Linux: no system D-Bus).
-NO_BLUETOOTH_STACK = (
-    "no Bluetooth stack: the system D-Bus/BlueZ is not running (no adapter?); "
-    "use --sim for the emulated unit"
-)
-
-
-def _explain(exc: BaseException) -> str:
-    """One line for a failed BLE job; a missing OS Bluetooth stack says what to do instead.
-
-    On Linux bleak reaches BlueZ over the system D-Bus socket: when it is missing (or refuses)
-    the link's error carries the bare OSError ("No such file or directory"). Bumble HCI links
-    wrap their OSErrors in BleakError, so only the OS stack ends up here.
-    """
-    text = str(exc) or type(exc).__name__
-    cause = exc.__cause__
-    if sys.platform.startswith("linux") and isinstance(
-        cause, FileNotFoundError | ConnectionRefusedError
-    ):
-        return f"{NO_BLUETOOTH_STACK} ({text})"
-    return text
-
-
-def _link_spec(args: argparse.Namespace) -> Any:
-    from compass_studio.link import LinkSpec
-
-    if args.link_interval_ms is not None and not args.sim:
-        raise UsageError("--link-interval-ms needs --sim")
-    if args.scenario is not None and not args.sim:
-        raise UsageError("--scenario needs --sim")
-    return LinkSpec(
+def _link(args: argparse.Namespace, default_scenario: str | None = None) -> LinkSpec:
+    return link_spec(
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,
         seed=args.seed,
         link_interval_ms=args.link_interval_ms,
+        default_scenario=default_scenario,
     )
 
 
+# --------------------------------------------------------------------------------------------
+# replay
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from compass_studio.jobs.replay import ReplayOptions, run_replay
+
+    run_replay(
+        ReplayOptions(
+            input=args.input,
+            out=args.out,
+            filter_on=args.filter,
+            tilt=args.tilt,
+            calibration=args.calibration,
+            rate_hz=args.rate,
+        )
+    )
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# scan / stream (BLE jobs, one asyncio loop)
+
+
 def cmd_scan(args: argparse.Namespace) -> int:
-    from compass_studio.link import open_link
+    from compass_studio.jobs.scan import ScanOptions, run_scan
 
-    spec = _link_spec(args)
-
-    async def run() -> list[Any]:
-        async with open_link(spec) as link:
-            return await link.scan(timeout_s=args.timeout)
-
-    units = asyncio.run(_run_job(run()))
+    summary = asyncio.run(run_scan(ScanOptions(link=_link(args), timeout_s=args.timeout)))
+    units = summary.units
     if args.json:
         _emit_json(
             {"units": [{"name": u.name, "address": u.address, "rssi": u.rssi} for u in units]}
@@ -339,15 +268,31 @@ def cmd_scan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+async def _stream_with_signals(spec: LinkSpec, options: StreamOptions, stop: Any) -> Any:
+    from compass_studio.jobs.stream import run_stream
+
+    loop = asyncio.get_running_loop()
+    task = asyncio.current_task()
+    if task is not None:
+        stop.attach(task)
+    for sig in STOP_SIGNALS:
+        loop.add_signal_handler(sig, stop.request, sig.name)
+    try:
+        return await run_stream(spec, options, stop)
+    finally:
+        for sig in STOP_SIGNALS:
+            loop.remove_signal_handler(sig)
+
+
 def cmd_stream(args: argparse.Namespace) -> int:
-    from compass_studio.streamjob import StreamOptions, run_stream
+    from compass_studio.jobs.common import check_output
+    from compass_studio.jobs.stream import StopRequest, StreamOptions
     from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
 
     if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
-        raise UsageError(f"--rate {args.rate}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
-    parent = args.out.parent
-    if str(parent) and not parent.is_dir():
-        raise UsageError(f"{args.out}: directory {parent} does not exist")
+        raise BadInput(f"--rate {args.rate}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    check_output(args.out, option="--out")
+    spec = _link(args)
     options = StreamOptions(
         address=args.address,
         rate_hz=args.rate,
@@ -359,41 +304,161 @@ def cmd_stream(args: argparse.Namespace) -> int:
         timeout_s=args.timeout,
         out=args.out,
     )
-    summary = asyncio.run(_run_job(run_stream(_link_spec(args), options)))
-    figures = {
-        "received": summary.received,
-        "lost": summary.lost,
-        "rate_hz": _json_number(summary.rate_hz),
-        "latency_ms_p50": _json_number(summary.latency_ms_p50),
-        "latency_ms_p99": _json_number(summary.latency_ms_p99),
-        "reconnects": summary.reconnects,
-    }
-    if args.json:
-        _emit_json(figures)
-    else:
-        print(f"unit            {summary.unit_name} ({summary.address})")
-        print(f"written         {args.out} ({summary.rows_written} rows, mode {args.mode})")
-        print(f"received        {summary.received} samples")
-        print(f"lost            {summary.lost} samples (by sequence numbers)")
-        print(f"effective rate  {_fmt(summary.rate_hz)} Hz (asked {args.rate} Hz)")
-        measurable = "" if summary.latency_measurable else " (not measurable on this link)"
-        print(
-            f"latency         median {_fmt(summary.latency_ms_p50)} ms, "
-            f"p99 {_fmt(summary.latency_ms_p99)} ms{measurable}"
+    stop = StopRequest()
+    try:
+        summary = asyncio.run(_stream_with_signals(spec, options, stop))
+    except asyncio.CancelledError:
+        if stop.signal_name is None:
+            raise
+        _fail(
+            f"stopped by {stop.signal_name} before anything arrived; nothing written",
+            _status(stop.signal_name),
         )
-        print(f"reconnects      {summary.reconnects}")
+    _print_stream(summary, options, args.json)
+    if summary.stopped_by is not None:
+        kept = (
+            f"{summary.rows_written} rows kept in {options.out}"
+            if summary.rows_written
+            else "nothing received, nothing written"
+        )
+        _fail(f"stopped by {summary.stopped_by}: {kept}", _status(summary.stopped_by), prefix="")
     return EXIT_OK
 
 
-def cmd_calibrate(args: argparse.Namespace) -> int:
-    from compass_studio.calibrate_job import CalibrateFailed, CalibrateUsageError, run_calibrate
+def _status(signal_name: str) -> int:
+    return 128 + int(signal.Signals[signal_name])
 
+
+def _print_stream(summary: StreamSummary, options: StreamOptions, as_json: bool) -> None:
+    gaps = [
+        {"start_s": _json_number(g.start_s), "end_s": _json_number(g.end_s), "lost": g.lost}
+        for g in summary.gaps
+    ]
+    if as_json:
+        _emit_json(
+            {
+                "received": summary.received,
+                "lost": summary.lost,
+                "rate_hz": _json_number(summary.rate_hz),
+                "latency_ms_p50": _json_number(summary.latency_ms_p50),
+                "latency_ms_p99": _json_number(summary.latency_ms_p99),
+                "reconnects": summary.reconnects,
+                "gaps": gaps,
+            }
+        )
+        return
+    if summary.rows_written == 0:
+        return
+    print(f"unit            {summary.unit_name} ({summary.address})")
+    print(f"written         {options.out} ({summary.rows_written} rows, mode {options.mode})")
+    print(f"received        {summary.received} samples")
+    print(f"lost            {summary.lost} samples (by sequence numbers and gaps)")
+    print(f"effective rate  {_fmt(summary.rate_hz)} Hz (asked {options.rate_hz} Hz)")
+    measurable = "" if summary.latency_measurable else " (not measurable on this link)"
+    print(
+        f"latency         median {_fmt(summary.latency_ms_p50)} ms, "
+        f"p99 {_fmt(summary.latency_ms_p99)} ms{measurable}"
+    )
+    print(f"reconnects      {summary.reconnects}")
+    for g in summary.gaps:
+        print(f"gap             t_s {g.start_s:.3f} to {g.end_s:.3f}: {g.lost} samples lost")
+
+
+# --------------------------------------------------------------------------------------------
+# calibrate
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from compass_studio.jobs.calibrate import (
+        DEFAULT_SIM_SCENARIO,
+        CalibrateIncomplete,
+        CalibrateOptions,
+        run_calibrate,
+    )
+
+    if args.input is not None and (args.scenario or args.link_interval_ms is not None):
+        raise BadInput("--scenario and --link-interval-ms need --sim")
+    spec = None
+    if args.input is None:
+        spec = _link(args, default_scenario=DEFAULT_SIM_SCENARIO if args.sim else None)
+    options = CalibrateOptions(
+        link=spec,
+        input=args.input,
+        address=args.address,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        timeout_s=args.timeout,
+        location=args.location,
+        write=bool(args.write),
+        out=args.out,
+        records_url=args.records,
+    )
     try:
-        return run_calibrate(args)
-    except CalibrateUsageError as exc:
-        raise UsageError(str(exc)) from None
-    except CalibrateFailed as exc:
-        raise JobFailed(str(exc)) from None
+        summary = asyncio.run(run_calibrate(options))
+    except CalibrateIncomplete as exc:
+        _print_calibration(exc.summary, args.json)
+        raise
+    _print_calibration(summary, args.json)
+    return EXIT_OK
+
+
+def _print_calibration(summary: CalibrateSummary, as_json: bool) -> None:
+    from compass_studio.jobs.calibrate import summary_json
+
+    if as_json:
+        _emit_json(summary_json(summary))
+        return
+    sys.stdout.write("\n".join(_calibration_lines(summary)) + "\n")
+    sys.stdout.flush()
+
+
+def _calibration_lines(summary: CalibrateSummary) -> list[str]:
+    report = summary.report
+    f = report.figures
+    fit = report.fit
+    lines = [
+        f"source          {summary.source} ({summary.samples} samples, {f.sample_count} kept)",
+        f"verdict         {report.verdict.value.upper()}",
+        f"model           {int(fit.model) if fit else '-'} parameters (Bc = W^-1 (Br - V))",
+        f"fit error       {_fmt(f.fit_error_pct)} %",
+        f"RMS residual    {_fmt(f.rms_residual_ut, '.3f')} uT",
+        f"gaps            {_fmt(f.gaps_pct, '.1f')} %",
+        f"variance        {_fmt(f.variance_pct)} %",
+        f"wobble          {_fmt(f.wobble_pct)} %",
+        f"field           {_fmt(f.field_ut)} uT"
+        + (f" (expected {_fmt(f.expected_field_ut)} uT)" if f.expected_field_ut else ""),
+        f"dip             {_fmt(f.dip_deg, '.1f')} deg"
+        + (
+            f" (expected {_fmt(f.expected_inclination_deg, '.1f')} deg)"
+            if f.expected_inclination_deg
+            else ""
+        ),
+        f"saturated       {_fmt(100 * f.saturated_fraction, '.1f')} % of samples"
+        + (f" (axes {', '.join(f.saturated_axes)})" if f.saturated_axes else ""),
+    ]
+    if fit is not None:
+        v = fit.offset_ut
+        lines.append(f"hard iron V     {v[0]:.3f} {v[1]:.3f} {v[2]:.3f} uT")
+        for i, row in enumerate(fit.soft_iron_inverse):
+            label = "soft iron W^-1 " if i == 0 else "               "
+            lines.append(f"{label} {row[0]:.6f} {row[1]:.6f} {row[2]:.6f}")
+    for reason in report.reasons:
+        lines.append(f"reason          {reason.message}")
+        if reason.hint:
+            lines.append(f"  hint          {reason.hint}")
+    for name, ok, message in summary.write_steps:
+        lines.append(f"write-back      {name}: {'ok' if ok else 'FAILED'}: {message}")
+    if summary.write_asked:
+        lines.append(f"written         {'yes' if summary.written else 'no'}")
+    if summary.exported:
+        lines.append(f"exported        {summary.exported}")
+    if summary.record_id is not None:
+        lines.append(f"record          #{summary.record_id}")
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# records
 
 
 def _record_json(record: Any) -> dict[str, Any]:
@@ -413,32 +478,16 @@ def _record_json(record: Any) -> dict[str, Any]:
 
 def cmd_records(args: argparse.Namespace) -> int:
     """List the stored calibrations newest first, or (`--csv`) export them (oldest first)."""
-    import sqlalchemy.exc
+    from compass_studio.jobs.records import RecordsOptions, run_records
 
-    from compass_studio.calibration.records import RecordStore
-
-    if args.csv is not None and str(args.csv.parent) and not args.csv.parent.is_dir():
-        raise UsageError(f"{args.csv}: directory {args.csv.parent} does not exist")
-    try:
-        store = RecordStore(args.records)
-    except sqlalchemy.exc.ArgumentError as exc:
-        raise UsageError(f"--records {args.records}: not a database URL ({exc})") from None
-    except (sqlalchemy.exc.SQLAlchemyError, ImportError, OSError) as exc:
-        raise JobFailed(f"record store {args.records or 'default'}: {exc}") from None
-    with store:
-        try:
-            if args.csv is not None:
-                count = store.export_csv(args.csv, serial=args.serial)
-            else:
-                records = store.list(serial=args.serial)
-        except sqlalchemy.exc.SQLAlchemyError as exc:
-            raise JobFailed(f"record store {store.url}: {exc}") from None
-    if args.csv is not None:
+    summary = run_records(RecordsOptions(url=args.records, serial=args.serial, csv_out=args.csv))
+    if summary.csv_out is not None:
         if args.json:
-            _emit_json({"exported": count, "csv": str(args.csv)})
+            _emit_json({"exported": summary.exported, "csv": str(summary.csv_out)})
         else:
-            print(f"exported {count} records to {args.csv}")
+            print(f"exported {summary.exported} records to {summary.csv_out}")
         return EXIT_OK
+    records = summary.records
     if args.json:
         _emit_json({"records": [_record_json(r) for r in records]})
         return EXIT_OK
@@ -482,8 +531,10 @@ def cmd_gui(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------
 
 
-def _fail(message: str, status: int) -> NoReturn:
-    sys.stderr.write(f"compass-studio: error: {message}\n")
+def _fail(message: str, status: int, *, prefix: str = "error: ") -> NoReturn:
+    sys.stdout.flush()
+    sys.stderr.write(f"compass-studio: {prefix}{' '.join(message.split())}\n")
+    sys.stderr.flush()
     raise SystemExit(status)
 
 
@@ -506,12 +557,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     try:
         return handlers[args.command](args)
-    except UsageError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT)
-    except JobFailed as exc:
-        _fail(str(exc), EXIT_FAILED)
+    except JobError as exc:
+        log.debug("%s", type(exc).__name__, exc_info=True)
+        _fail(str(exc), exc.exit_code)
     except KeyboardInterrupt:
-        _fail("interrupted", 130)
+        _fail("interrupted", 128 + int(signal.SIGINT))
+    except MemoryError:
+        _fail("out of memory", EXIT_FAILED)
 
 
 if __name__ == "__main__":

@@ -53,8 +53,8 @@ from protocol.scales import ACCEL_MPS2_PER_COUNT, GYRO_RADPS_PER_COUNT, MAG_UT_P
 
 __all__ = [
     "CLOCK_SETTLE_S",
-    "Gap",
     "MAX_PENDING_ROWS",
+    "Gap",
     "HeadingSink",
     "RawSink",
     "heading_extra_columns",
@@ -316,6 +316,11 @@ class _Sink:
         self.max_held_rows = max(self.max_held_rows, self.held_rows)
 
     @property
+    def last_t_s(self) -> float:
+        """t_s of the last row written (NaN before the first)."""
+        return self._clock.last_t
+
+    @property
     def gaps(self) -> list[Gap]:
         """The gaps between runs written so far."""
         return self._clock.gaps
@@ -332,7 +337,6 @@ class _Sink:
         clock.gaps.append(gap)
         self.writer.comment(gap.line())
         return gap
-
 
 
 class RawSink(_Sink):

@@ -11,7 +11,9 @@ import pytest
 from compass_studio.recording import read_heading_csv, read_raw_recording
 from tests.support.cli import run_cli
 
-SUMMARY_KEYS = ["received", "lost", "rate_hz", "latency_ms_p50", "latency_ms_p99", "reconnects"]
+SUMMARY_KEYS = [
+    "received", "lost", "rate_hz", "latency_ms_p50", "latency_ms_p99", "reconnects", "gaps"
+]  # fmt: skip
 
 
 def test_scan_sim_json() -> None:
@@ -52,7 +54,7 @@ def test_stream_heading_json_summary(tmp_path: Path) -> None:
     assert list(summary) == SUMMARY_KEYS
     assert 80 <= summary["received"] <= 120
     assert summary["lost"] == 0
-    assert summary["reconnects"] == 0
+    assert summary["reconnects"] == 0 and summary["gaps"] == []
     assert summary["rate_hz"] == pytest.approx(rate, rel=0.15)
     assert 0 <= summary["latency_ms_p50"] <= summary["latency_ms_p99"] < 50
     table = read_heading_csv(out)

@@ -448,23 +448,28 @@ def test_a_failure_leaves_no_file(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-async def test_stream_job_buffers_and_fsyncs_once_after_the_stream(
+async def test_stream_job_writes_as_it_streams_and_fsyncs_off_the_loop(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """No disk wait per drain on the loop: rows stay in the output buffer while streaming, and
-    the one fsync is of the complete file, after the stream, before the rename."""
+    """Bounded loss on a crash: the rows reach the OS while streaming (the temporary file grows
+    with the stream); the periodic fsyncs run on a worker thread, not on the loop that runs the
+    BLE callbacks; the last fsync is of the complete file, before the rename."""
     import asyncio
     import os
+    import threading
 
+    from compass_studio.jobs import stream as stream_job
+    from compass_studio.jobs.stream import StreamOptions, run_stream
     from compass_studio.link import LinkSpec
-    from compass_studio.streamjob import StreamOptions, run_stream
 
+    monkeypatch.setattr(stream_job, "FSYNC_PERIOD_S", 0.5)
     out = tmp_path / "raw.csv"
-    fsynced: list[tuple[int, bool]] = []  # (size of the synced file, output renamed yet?)
+    fsynced: list[tuple[int, bool, bool]] = []  # (size synced, output renamed yet?, on loop?)
     real_fsync = os.fsync
+    loop_thread = threading.get_ident()
 
     def fsync(fd: int) -> None:
-        fsynced.append((os.fstat(fd).st_size, out.exists()))
+        fsynced.append((os.fstat(fd).st_size, out.exists(), threading.get_ident() == loop_thread))
         real_fsync(fd)
 
     monkeypatch.setattr(os, "fsync", fsync)
@@ -486,18 +491,21 @@ async def test_stream_job_buffers_and_fsyncs_once_after_the_stream(
                 accel="off",
                 mode="raw",
                 tilt="gyro",
-                duration_s=2.0,
+                duration_s=3.0,
                 timeout_s=10.0,
                 out=out,
             ),
         )
     finally:
         watcher.cancel()
+    size = out.stat().st_size
     print(
-        f"\nstream job: {summary.rows_written} rows, {out.stat().st_size} bytes, "
-        f"fsyncs {fsynced}, temporary file sizes seen while streaming {sorted(set(seen_sizes))}"
+        f"\nstream job: {summary.rows_written} rows, {size} bytes, fsyncs {fsynced}, "
+        f"temporary file sizes seen while streaming {sorted(set(seen_sizes))}"
     )
-    assert summary.rows_written > 150
-    assert fsynced == [(out.stat().st_size, False)]  # once, the whole file, before the rename
-    assert seen_sizes and max(seen_sizes) == 0  # buffered: nothing written to the OS meanwhile
+    assert summary.rows_written > 250
+    assert len({s for s in seen_sizes if 0 < s < size}) >= 3  # it grew while streaming
+    during, last = fsynced[:-1], fsynced[-1]
+    assert len(during) >= 2 and all(not on_loop for _, _, on_loop in during)
+    assert last[:2] == (size, False)  # the whole file, before the rename
     assert len(read_raw_recording(out)) == summary.rows_written

@@ -5,6 +5,13 @@ SQLAlchemy Core, one table; SQLite by default (a file under the user's data dire
 SQLAlchemy URL instead (a production line sets ``postgresql+psycopg2://...`` in the settings or
 in the environment variable ``COMPASS_STUDIO_RECORDS_URL``): a configuration change, no code.
 
+The schema is versioned (`SCHEMA_VERSION`, kept in the table `compass_studio_schema`); a
+database written before versioning (no such table: version 0) is migrated in place when a
+store opens it, and a newer one is refused. Several processes may write one store at once
+(SQLite waits up to `SQLITE_BUSY_TIMEOUT_S` for a lock; the first open creates or migrates the
+schema, the others find it done). Every failure is a `RecordStoreError` with a one-line
+message (the URL without its password; never the SQL).
+
 Blocking I/O: call it from the CLI's thread or a worker thread (the GUI: `run_in_executor`),
 never on the event loop's thread in the middle of a stream. A `RecordStore` may be shared by
 threads (SQLAlchemy's engine pools connections; each call uses its own transaction).
@@ -17,18 +24,51 @@ import datetime as dt
 import math
 import os
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 import sqlalchemy as sa
 
 from compass_studio.calibration.model import RECORDED_FIGURES, Matrix3, QualityReport, Vector3
 from compass_studio.recording import atomic_open
 
+T = TypeVar("T")
+
 URL_ENVIRONMENT_VARIABLE = "COMPASS_STUDIO_RECORDS_URL"
 TABLE_NAME = "calibration_records"
+VERSION_TABLE_NAME = "compass_studio_schema"
+#: 0: the first release's table (no version table); 1: + `source` (what was calibrated).
+SCHEMA_VERSION = 1
+SQLITE_BUSY_TIMEOUT_S = 30.0
+_PREPARE_TRIES = 5
+
+
+class RecordStoreError(Exception):
+    """The record store cannot be used (unreachable, corrupt, read-only, newer schema, ...).
+
+    `str()` is one line; `bad_url` says the URL itself is malformed (bad input)."""
+
+    def __init__(self, message: str, *, bad_url: bool = False) -> None:
+        super().__init__(" ".join(message.split()))
+        self.bad_url = bad_url
+
+
+def _reason(exc: BaseException) -> str:
+    """The driver's own message, first line only (SQLAlchemy appends the SQL and a link)."""
+    orig = getattr(exc, "orig", None)
+    text = str(orig if orig is not None else exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def display_url(url: str) -> str:
+    """`url` with its password hidden."""
+    try:
+        return sa.engine.make_url(url).render_as_string(hide_password=True)
+    except sa.exc.ArgumentError:
+        return url
 
 
 def user_data_dir() -> Path:
@@ -40,6 +80,19 @@ def user_data_dir() -> Path:
     else:
         base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
     return base / "compass-studio"
+
+
+def _engine_options(url: str) -> dict[str, Any]:
+    if url.startswith("sqlite"):
+        return {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
+    return {"pool_pre_ping": True}
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The file of a SQLite URL (None for other databases and in-memory SQLite)."""
+    if not url.startswith("sqlite:///") or url.startswith("sqlite:///:memory:"):
+        return None
+    return Path(url.removeprefix("sqlite:///").split("?", 1)[0])
 
 
 def default_url() -> str:
@@ -70,6 +123,7 @@ class CalibrationRecord:
     verdict: str
     reasons: str = ""
     written: bool = False
+    source: str | None = None
     lat_deg: float | None = None
     lon_deg: float | None = None
     alt_km: float | None = None
@@ -96,6 +150,7 @@ def record_from_report(
     location: tuple[float, float, float] | None = None,
     station: str | None = None,
     created: dt.datetime | None = None,
+    source: str | None = None,
 ) -> CalibrationRecord:
     """A record of `report` (a refused report without a fit is recorded too, model 0)."""
     f = report.figures
@@ -113,6 +168,7 @@ def record_from_report(
         verdict=report.verdict.value,
         reasons="; ".join(r.message for r in report.reasons),
         written=written,
+        source=source,
         lat_deg=location[0] if location else None,
         lon_deg=location[1] if location else None,
         alt_km=location[2] if location else None,
@@ -156,6 +212,7 @@ COLUMNS: tuple[str, ...] = (
     "verdict",
     "reasons",
     "written",
+    "source",
 )
 
 
@@ -175,8 +232,13 @@ def make_table(metadata: sa.MetaData, name: str = TABLE_NAME) -> sa.Table:
         sa.Column("verdict", sa.String(16), nullable=False),
         sa.Column("reasons", sa.Text, nullable=False, default=""),
         sa.Column("written", sa.Boolean, nullable=False, default=False),
+        sa.Column("source", sa.String(512), nullable=True),  # version 1
     ]
     return sa.Table(name, metadata, *cols)
+
+
+def make_version_table(metadata: sa.MetaData) -> sa.Table:
+    return sa.Table(VERSION_TABLE_NAME, metadata, sa.Column("version", sa.Integer, nullable=False))
 
 
 class RecordStore:
@@ -184,12 +246,75 @@ class RecordStore:
 
     def __init__(self, url: str | None = None, *, table_name: str = TABLE_NAME) -> None:
         self.url = url or default_url()
-        if self.url.startswith("sqlite:///") and not self.url.startswith("sqlite:///:memory:"):
-            Path(self.url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-        self._engine = sa.create_engine(self.url, future=True)
+        try:
+            self._engine = sa.create_engine(self.url, **_engine_options(self.url))
+        except sa.exc.ArgumentError as exc:
+            raise RecordStoreError(
+                f"--records {self.url}: not a database URL ({_reason(exc)})", bad_url=True
+            ) from None
+        except ImportError as exc:
+            raise RecordStoreError(
+                f"record store {display_url(self.url)}: its database driver is not installed "
+                f"({exc.name or exc})"
+            ) from None
         self._metadata = sa.MetaData()
         self.table = make_table(self._metadata, table_name)
-        self._metadata.create_all(self._engine)
+        self._versions = make_version_table(self._metadata)
+        self._guard("open", self._prepare)
+
+    def _guard(self, what: str, call: Callable[[], T]) -> T:
+        try:
+            return call()
+        except (sa.exc.SQLAlchemyError, OSError) as exc:
+            raise RecordStoreError(
+                f"record store {display_url(self.url)}: cannot {what}: {_reason(exc)}"
+            ) from exc
+
+    def _prepare(self) -> None:
+        """Create the schema, or migrate an older one, unless another process just did."""
+        if self.url.startswith("sqlite:///") and not self.url.startswith("sqlite:///:memory:"):
+            Path(self.url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+        for attempt in range(_PREPARE_TRIES):
+            try:
+                self._prepare_once()
+                return
+            except (sa.exc.OperationalError, sa.exc.ProgrammingError, sa.exc.IntegrityError):
+                if attempt + 1 == _PREPARE_TRIES:
+                    raise
+                time.sleep(0.05 * (attempt + 1))  # another process is creating or migrating
+
+    def schema_version(self) -> int | None:
+        """The stored schema's version (None: no table yet; 0: the unversioned first one)."""
+        tables = set(sa.inspect(self._engine).get_table_names())
+        if self.table.name not in tables:
+            return None
+        if VERSION_TABLE_NAME not in tables:
+            return 0
+        with self._engine.connect() as conn:
+            found = conn.execute(sa.select(sa.func.max(self._versions.c.version))).scalar()
+        return 0 if found is None else int(found)
+
+    def _prepare_once(self) -> None:
+        version = self.schema_version()
+        if version == SCHEMA_VERSION:
+            return
+        if version is not None and version > SCHEMA_VERSION:
+            raise RecordStoreError(
+                f"record store {display_url(self.url)}: schema version {version} was written "
+                f"by a newer Compass Studio (this one knows up to {SCHEMA_VERSION})"
+            )
+        with self._engine.begin() as conn:
+            if version is None:
+                self._metadata.create_all(conn)
+            else:
+                self._versions.create(conn, checkfirst=True)
+                conn.execute(sa.delete(self._versions))
+                if version < 1:  # 0 -> 1: the `source` column
+                    column = self.table.c.source.type.compile(dialect=conn.dialect)
+                    conn.exec_driver_sql(
+                        f"ALTER TABLE {self.table.name} ADD COLUMN source {column}"
+                    )
+            conn.execute(sa.insert(self._versions).values(version=SCHEMA_VERSION))
 
     @property
     def dialect(self) -> str:
@@ -209,12 +334,17 @@ class RecordStore:
         self.table.drop(self._engine, checkfirst=True)
 
     def add(self, record: CalibrationRecord) -> int:
-        """Store a record; returns its id."""
-        with self._engine.begin() as conn:
-            result = conn.execute(sa.insert(self.table).values(**_to_row(record)))
-            key = result.inserted_primary_key
-            assert key is not None
-            return int(key[0])
+        """Store a record; returns its id (RecordStoreError if it could not be stored)."""
+
+        def insert() -> int:
+            with self._engine.begin() as conn:
+                result = conn.execute(sa.insert(self.table).values(**_to_row(record)))
+                key = result.inserted_primary_key
+                if key is None:
+                    raise sa.exc.InvalidRequestError("the database returned no id")
+                return int(key[0])
+
+        return self._guard("store the record", insert)
 
     def mark_written(self, record_id: int, written: bool = True) -> None:
         with self._engine.begin() as conn:
@@ -235,8 +365,12 @@ class RecordStore:
         query = query.order_by(*order)
         if limit is not None:
             query = query.limit(limit)
-        with self._engine.connect() as conn:
-            return [_from_row(row._mapping) for row in conn.execute(query)]
+
+        def select() -> list[CalibrationRecord]:
+            with self._engine.connect() as conn:
+                return [_from_row(row._mapping) for row in conn.execute(query)]
+
+        return self._guard("read the records", select)
 
     def export_csv(
         self, destination: str | os.PathLike[str] | IO[str], *, serial: int | None = None
@@ -263,6 +397,7 @@ def _to_row(record: CalibrationRecord) -> dict[str, Any]:
         "verdict": record.verdict,
         "reasons": record.reasons,
         "written": record.written,
+        "source": record.source,
     }
     for name, value in zip(_OFFSET_COLUMNS, record.offset_ut, strict=True):
         row[name] = float(value)
@@ -298,6 +433,7 @@ def _from_row(row: Any) -> CalibrationRecord:
         verdict=str(row["verdict"]),
         reasons=str(row["reasons"] or ""),
         written=bool(row["written"]),
+        source=row["source"],
         **{name: row[name] for name in _FLOAT_COLUMNS},
     )
 
@@ -316,10 +452,14 @@ def _write_csv(handle: IO[str], records: Sequence[CalibrationRecord]) -> int:
 
 __all__ = [
     "COLUMNS",
+    "SCHEMA_VERSION",
     "URL_ENVIRONMENT_VARIABLE",
     "CalibrationRecord",
     "RecordStore",
+    "RecordStoreError",
     "default_url",
+    "display_url",
     "record_from_report",
+    "sqlite_path",
     "user_data_dir",
 ]

@@ -1,27 +1,27 @@
 """The `calibrate` job: the calibration engine on a live raw stream or on a recording.
 
-Owns the CLI flow of issue 6: collect raw samples (a `StreamSession` with the raw stream on, or
-a raw recording), feed them to the engine's `LiveCalibrator` in stream-time order, take the
-final report, print every quality figure with the verdict, reasons and hints (or one JSON
-object), optionally write the calibration to the unit (write, read back, compare, commit:
-`calibration.writeback`), export it (`calibration.calfile`) and store the record
-(`calibration.records`). The live part runs on the CLI's one asyncio loop; refits run on the
-calibrator's worker thread.
+Owns `CalibrateOptions`, `CalibrateSummary`, `CalibrateIncomplete` and `run_calibrate`: collect
+raw samples (a `StreamSession` with the raw stream on, or a raw recording read a chunk at a time,
+`recording.RawRecordingReader`), feed them to the engine's `LiveCalibrator` in stream-time order,
+take the final report, optionally write the calibration to the unit (write, read back, compare,
+commit: `calibration.writeback`), export it (`calibration.calfile`) and store the record
+(`calibration.records`), then return every figure; `summary_json()` is the `--json` object.
+The live part runs on the CLI's one asyncio loop; refits run on the calibrator's worker thread.
 
-Exit status: 0 when the job ran (whatever the verdict) and, with `--write`, the calibration was
-written and confirmed; 1 when `--write` was asked but nothing was written (verdict not good or
-acceptable, or a write-back step failed) or the unit could not be reached; 2 for bad input.
+Outcomes: the summary when everything asked was done (whatever the verdict);
+`CalibrateIncomplete` (exit 1, carrying the summary) when `--write` was asked but nothing was
+written, the calibration file could not be written, or the record could not be stored (the
+calibration file is written before the record is stored, so a dead store loses nothing else);
+`JobFailed` when the unit could not be reached; `BadInput` for bad input.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import json
 import logging
 import math
-import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,11 +29,23 @@ import numpy.typing as npt
 
 from compass_studio.calibration import ExpectedField, QualityReport, expected_field
 from compass_studio.calibration.live import LiveCalibrator
+from compass_studio.jobs.common import check_output, run_ble, same_file
+from compass_studio.jobs.errors import BadInput, JobFailed
+from compass_studio.link import LinkSpec
+from compass_studio.recording import DEFAULT_CHUNK_ROWS, RawRecordingReader, RecordingError
 from protocol.scales import (
     ACCEL_MPS2_PER_COUNT,
     MAG_SATURATION_UT,
     MAG_UT_PER_COUNT,
 )
+
+__all__ = [
+    "CalibrateIncomplete",
+    "CalibrateOptions",
+    "CalibrateSummary",
+    "run_calibrate",
+    "summary_json",
+]
 
 log = logging.getLogger(__name__)
 
@@ -41,36 +53,66 @@ FloatArray = npt.NDArray[np.float64]
 
 FEED_CHUNK_S = 0.25
 DEFAULT_SIM_SCENARIO = "figure-eight"
+#: The live stream's rates (the unit's)
+RATE_MIN_HZ, RATE_MAX_HZ = 1, 200
 
 
-class CalibrateUsageError(Exception):
-    """Bad input for calibrate (exit 2)."""
+@dataclass(frozen=True)
+class CalibrateOptions:
+    """`link` for a live calibration, or `input` (a raw recording)."""
+
+    link: LinkSpec | None = None
+    input: Path | None = None
+    address: str | None = None
+    rate_hz: int = 50
+    duration_s: float = 30.0
+    timeout_s: float = 10.0
+    location: tuple[float, float] | None = None  # (lat, lon) deg
+    write: bool = False
+    out: Path | None = None
+    records_url: str | None = None  # None: COMPASS_STUDIO_RECORDS_URL, else local SQLite
+    chunk_rows: int = DEFAULT_CHUNK_ROWS
 
 
-class CalibrateFailed(Exception):
-    """The job could not do what was asked (exit 1)."""
-
-
-@dataclass
-class CalibrateOutcome:
+@dataclass(frozen=True)
+class CalibrateSummary:
     report: QualityReport
     source: str
+    samples: int = 0
     serial: int | None = None
     firmware: str | None = None
+    write_asked: bool = False
     written: bool = False
-    write_steps: list[tuple[str, bool, str]] = field(default_factory=list)
+    write_steps: tuple[tuple[str, bool, str], ...] = ()
     record_id: int | None = None
-    exported: str | None = None
-    samples: int = 0
+    exported: Path | None = None
+    #: one line per thing asked that was not done (empty when all was done)
+    failures: tuple[str, ...] = field(default_factory=tuple)
+
+
+class CalibrateIncomplete(JobFailed):
+    """Not everything asked was done (see `summary.failures`); the summary is still valid."""
+
+    def __init__(self, summary: CalibrateSummary) -> None:
+        super().__init__("; ".join(summary.failures))
+        self.summary = summary
 
 
 def _feed_chunks(
-    calibrator: LiveCalibrator, t_s: FloatArray, mag_ut: FloatArray, accel_mps2: FloatArray
+    calibrator: LiveCalibrator,
+    t_s: FloatArray,
+    mag_ut: FloatArray,
+    accel_mps2: FloatArray,
+    origin_s: float,
 ) -> None:
-    """Feed in chunks of FEED_CHUNK_S stream time, waiting for each refit (as live would)."""
+    """Feed in windows of FEED_CHUNK_S stream time from `origin_s` (the recording's first
+    sample, so a file read in chunks is fed as a whole one), waiting for each refit (as live
+    would)."""
     if t_s.size == 0:
         return
-    edges = np.searchsorted(t_s, np.arange(t_s[0], t_s[-1] + FEED_CHUNK_S, FEED_CHUNK_S))
+    first = math.floor((float(t_s[0]) - origin_s) / FEED_CHUNK_S)
+    last = math.floor((float(t_s[-1]) - origin_s) / FEED_CHUNK_S) + 1
+    edges = np.searchsorted(t_s, origin_s + FEED_CHUNK_S * np.arange(first, last + 1))
     edges = np.unique(np.append(edges, t_s.size))
     start = 0
     for end in edges:
@@ -81,54 +123,61 @@ def _feed_chunks(
         start = int(end)
 
 
-def _final_report(calibrator: LiveCalibrator) -> QualityReport:
-    calibrator.wait()
-    calibrator.refit_now()
-    snap = calibrator.wait()
-    if snap is None:
-        raise CalibrateFailed("the calibration engine produced no result")
-    return snap.report
-
-
-def calibrate_recording(path: Any, expected: ExpectedField | None) -> CalibrateOutcome:
-    from compass_studio.recording import RecordingError, read_raw_recording
-
+def _calibrate_recording(
+    options: CalibrateOptions, expected: ExpectedField | None
+) -> CalibrateSummary:
+    path = options.input
+    if path is None:
+        raise BadInput("calibrate needs --input RECORDING.csv or a unit")
+    samples = 0
     try:
-        rec = read_raw_recording(path)
+        with (
+            RawRecordingReader(path, chunk_rows=options.chunk_rows) as reader,
+            LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT) as calibrator,
+        ):
+            origin_s: float | None = None
+            for chunk in reader:
+                if origin_s is None:
+                    origin_s = float(chunk.t_s[0])
+                _feed_chunks(calibrator, chunk.t_s, chunk.mag_ut, chunk.accel_mps2, origin_s)
+                samples += len(chunk)
+            report = _final_report(calibrator)
+            metadata = dict(reader.metadata)
     except RecordingError as exc:
-        raise CalibrateUsageError(str(exc)) from None
-    with LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT) as calibrator:
-        _feed_chunks(calibrator, rec.t_s, rec.mag_ut, rec.accel_mps2)
-        report = _final_report(calibrator)
+        raise BadInput(str(exc)) from None
     serial = None
-    text = rec.metadata.get("serial")
+    text = metadata.get("serial")
     if text:
         try:
             serial = int(text, 0)
         except ValueError:
             serial = None
-    return CalibrateOutcome(
+    return CalibrateSummary(
         report=report,
         source=str(path),
         serial=serial,
-        firmware=rec.metadata.get("firmware"),
-        samples=len(rec),
+        firmware=metadata.get("firmware"),
+        samples=samples,
     )
 
 
-async def calibrate_live(args: argparse.Namespace, expected: ExpectedField | None) -> Any:
+def _final_report(calibrator: LiveCalibrator) -> QualityReport:
+    calibrator.wait()
+    calibrator.refit_now()
+    snap = calibrator.wait()
+    if snap is None:
+        raise JobFailed("the calibration engine produced no result")
+    return snap.report
+
+
+async def _calibrate_live(
+    options: CalibrateOptions, spec: LinkSpec, expected: ExpectedField | None
+) -> CalibrateSummary:
     from compass_studio.calibration.writeback import write_calibration
-    from compass_studio.link import LinkSpec, open_link
+    from compass_studio.link import open_link
     from compass_studio.session import RAW_FIELDS, SessionState, StreamConfig, StreamSession
 
-    spec = LinkSpec(
-        sim=bool(args.sim),
-        hci=args.hci,
-        scenario=args.scenario or (DEFAULT_SIM_SCENARIO if args.sim else None),
-        seed=args.seed,
-        link_interval_ms=args.link_interval_ms,
-    )
-    rate = args.rate
+    rate = options.rate_hz
     run_col, counter_col = RAW_FIELDS.index("run"), RAW_FIELDS.index("counter")
     mag_cols = slice(RAW_FIELDS.index("mx"), RAW_FIELDS.index("mz") + 1)
     accel_cols = slice(RAW_FIELDS.index("ax"), RAW_FIELDS.index("az") + 1)
@@ -137,11 +186,11 @@ async def calibrate_live(args: argparse.Namespace, expected: ExpectedField | Non
         async with open_link(spec) as link:
             session = StreamSession(link, capacity_s=max(30.0, 2 * FEED_CHUNK_S + 10))
             try:
-                unit = await session.connect(args.address, timeout_s=args.timeout)
+                unit = await session.connect(options.address, timeout_s=options.timeout_s)
                 status = await session.read_status()
                 await session.start(StreamConfig(rate_hz=rate, raw=True))
                 loop = asyncio.get_running_loop()
-                t_end = loop.time() + args.duration
+                t_end = loop.time() + options.duration_s
                 cursor = 0
                 n_samples = 0
 
@@ -166,35 +215,38 @@ async def calibrate_live(args: argparse.Namespace, expected: ExpectedField | Non
                 while loop.time() < t_end:
                     await asyncio.sleep(FEED_CHUNK_S)
                     n_samples += drain()
+                await session.stop_reconnecting()
                 if session.state is SessionState.STREAMING:
                     await session.stop()
                 await asyncio.sleep(0.05)
                 n_samples += drain()
-                report = await asyncio.get_running_loop().run_in_executor(
-                    None, _final_report, calibrator
-                )
-                outcome = CalibrateOutcome(
+                report = await loop.run_in_executor(None, _final_report, calibrator)
+                summary = CalibrateSummary(
                     report=report,
                     source=f"{unit.name} ({unit.address}) on the {spec.description}",
                     serial=status.serial,
                     firmware=".".join(str(v) for v in status.firmware_version),
                     samples=n_samples,
+                    write_asked=options.write,
                 )
-                if args.write and report.accepted and report.fit is not None:
+                if options.write and report.accepted and report.fit is not None:
                     wb = await write_calibration(session.client, report.fit.to_protocol)
-                    outcome.write_steps = [(s.name, s.ok, s.message) for s in wb.steps]
-                    outcome.written = wb.ok
-                return outcome
+                    summary = replace(
+                        summary,
+                        write_steps=tuple((s.name, s.ok, s.message) for s in wb.steps),
+                        written=wb.ok,
+                    )
+                return summary
             finally:
                 await session.close()
     finally:
         calibrator.close()
 
 
-def _location_dict(args: argparse.Namespace) -> dict[str, float] | None:
-    if args.location is None:
+def _location_dict(options: CalibrateOptions) -> dict[str, float] | None:
+    if options.location is None:
         return None
-    lat, lon = args.location
+    lat, lon = options.location
     return {"lat_deg": lat, "lon_deg": lon, "alt_km": 0.1, "year": 2026.95}
 
 
@@ -204,9 +256,9 @@ def _num(value: float | None, digits: int = 6) -> float | None:
     return round(float(value), digits)
 
 
-def result_json(outcome: CalibrateOutcome) -> dict[str, Any]:
-    """The --json object: exactly the keys of issue 6."""
-    report = outcome.report
+def summary_json(summary: CalibrateSummary) -> dict[str, Any]:
+    """The --json object (the README's keys)."""
+    report = summary.report
     f = report.figures
     fit = report.fit
     return {
@@ -220,118 +272,103 @@ def result_json(outcome: CalibrateOutcome) -> dict[str, Any]:
         "field_uT": _num(f.field_ut),
         "hard_iron_uT": [_num(v) for v in fit.offset_ut] if fit else None,
         "soft_iron": [[_num(v, 8) for v in row] for row in fit.soft_iron_inverse] if fit else None,
-        "written": outcome.written,
+        "written": summary.written,
     }
 
 
-def _print_human(outcome: CalibrateOutcome, args: argparse.Namespace) -> None:
-    report = outcome.report
-    f = report.figures
-    fit = report.fit
+def _check(options: CalibrateOptions) -> None:
+    import sqlalchemy as sa
 
-    def fmt(value: float | None, spec: str = ".2f") -> str:
-        return "n/a" if value is None or not math.isfinite(value) else format(value, spec)
+    from compass_studio.calibration.records import default_url, sqlite_path
 
-    lines = [
-        f"source          {outcome.source} ({outcome.samples} samples, {f.sample_count} kept)",
-        f"verdict         {report.verdict.value.upper()}",
-        f"model           {int(fit.model) if fit else '-'} parameters (Bc = W^-1 (Br - V))",
-        f"fit error       {fmt(f.fit_error_pct)} %",
-        f"RMS residual    {fmt(f.rms_residual_ut, '.3f')} uT",
-        f"gaps            {fmt(f.gaps_pct, '.1f')} %",
-        f"variance        {fmt(f.variance_pct)} %",
-        f"wobble          {fmt(f.wobble_pct)} %",
-        f"field           {fmt(f.field_ut)} uT"
-        + (f" (expected {fmt(f.expected_field_ut)} uT)" if f.expected_field_ut else ""),
-        f"dip             {fmt(f.dip_deg, '.1f')} deg"
-        + (
-            f" (expected {fmt(f.expected_inclination_deg, '.1f')} deg)"
-            if f.expected_inclination_deg
-            else ""
-        ),
-        f"saturated       {fmt(100 * f.saturated_fraction, '.1f')} % of samples"
-        + (f" (axes {', '.join(f.saturated_axes)})" if f.saturated_axes else ""),
-    ]
-    if fit is not None:
-        v = fit.offset_ut
-        lines.append(f"hard iron V     {v[0]:.3f} {v[1]:.3f} {v[2]:.3f} uT")
-        for i, row in enumerate(fit.soft_iron_inverse):
-            label = "soft iron W^-1 " if i == 0 else "               "
-            lines.append(f"{label} {row[0]:.6f} {row[1]:.6f} {row[2]:.6f}")
-    for reason in report.reasons:
-        lines.append(f"reason          {reason.message}")
-        if reason.hint:
-            lines.append(f"  hint          {reason.hint}")
-    for name, ok, message in outcome.write_steps:
-        lines.append(f"write-back      {name}: {'ok' if ok else 'FAILED'}: {message}")
-    if args.write:
-        lines.append(f"written         {'yes' if outcome.written else 'no'}")
-    if outcome.exported:
-        lines.append(f"exported        {outcome.exported}")
-    if outcome.record_id is not None:
-        lines.append(f"record          #{outcome.record_id}")
-    sys.stdout.write("\n".join(lines) + "\n")
-
-
-def run_calibrate(args: argparse.Namespace) -> int:
-    """The calibrate command (see module docstring for exit statuses)."""
-    from compass_studio.calibration import calfile, records
-
-    if args.input is not None and args.write:
-        raise CalibrateUsageError(
-            "--write needs a unit (--sim, --hci or the OS stack), not --input"
-        )
-    if args.input is not None and (args.scenario or args.link_interval_ms):
-        raise CalibrateUsageError("--scenario and --link-interval-ms need --sim")
-    if args.out is not None and str(args.out.parent) and not args.out.parent.is_dir():
-        raise CalibrateUsageError(f"{args.out}: directory {args.out.parent} does not exist")
-    expected = expected_field(*args.location) if args.location else None
-
-    if args.input is not None:
-        outcome = calibrate_recording(args.input, expected)
-    else:
-        from compass_studio.cli import _run_job
-
-        outcome = asyncio.run(_run_job(calibrate_live(args, expected)))
-
-    location = _location_dict(args)
-    if args.out is not None:
-        if outcome.report.fit is None:
-            log.warning("no fit to export to %s", args.out)
-        else:
-            cal = calfile.CalibrationFile.from_report(
-                outcome.report,
-                serial=outcome.serial,
-                firmware=outcome.firmware,
-                location=location,
-            )
-            calfile.save(cal, args.out)
-            outcome.exported = str(args.out)
+    if options.input is not None and options.write:
+        raise BadInput("--write needs a unit (--sim, --hci or the OS stack), not --input")
+    if options.input is None and not RATE_MIN_HZ <= options.rate_hz <= RATE_MAX_HZ:
+        raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    url = options.records_url or default_url()
     try:
-        with records.RecordStore(args.records) as store:
-            loc = (
-                (location["lat_deg"], location["lon_deg"], location["alt_km"]) if location else None
-            )
-            record = records.record_from_report(
-                outcome.report,
-                serial=outcome.serial,
-                firmware=outcome.firmware,
-                written=outcome.written,
-                location=loc,
-            )
-            outcome.record_id = store.add(record)
-    except Exception as exc:  # the result is still printed; the record store is reported
-        log.error("could not store the calibration record: %s", exc)
-
-    if args.json:
-        sys.stdout.write(json.dumps(result_json(outcome), allow_nan=False) + "\n")
-    else:
-        _print_human(outcome, args)
-    if args.write and not outcome.written:
-        why = (
-            f"verdict {outcome.report.verdict.value}: not written"
-            if not outcome.report.accepted
-            else "write-back failed: " + "; ".join(m for _, ok, m in outcome.write_steps if not ok)
+        sa.engine.make_url(url)
+    except sa.exc.ArgumentError:
+        raise BadInput(f"--records {url}: not a database URL") from None
+    database = sqlite_path(url)
+    if options.out is not None:
+        check_output(
+            options.out,
+            option="--out",
+            inputs=[("input", options.input), ("record store", database)],
         )
-        raise CalibrateFailed(why)
-    return 0
+    if options.input is not None and database is not None and same_file(options.input, database):
+        raise BadInput(f"--input {options.input} is the record store {database}")
+
+
+async def run_calibrate(options: CalibrateOptions) -> CalibrateSummary:
+    """Calibrate (see the module docstring for the outcomes)."""
+    _check(options)
+    expected = expected_field(*options.location) if options.location else None
+    if options.input is not None:
+        summary = _calibrate_recording(options, expected)
+    else:
+        if options.link is None:
+            raise BadInput("calibrate needs --input RECORDING.csv or a unit")
+        summary = await run_ble(_calibrate_live(options, options.link, expected), options.link)
+    failures: list[str] = []
+    summary = _export(options, summary, failures)
+    summary = _store(options, summary, failures)
+    if options.write and not summary.written:
+        failures.append(
+            f"verdict {summary.report.verdict.value}: not written"
+            if not summary.report.accepted
+            else "write-back failed: " + "; ".join(m for _, ok, m in summary.write_steps if not ok)
+        )
+    summary = replace(summary, write_asked=options.write, failures=tuple(failures))
+    if failures:
+        raise CalibrateIncomplete(summary)
+    return summary
+
+
+def _export(
+    options: CalibrateOptions, summary: CalibrateSummary, failures: list[str]
+) -> CalibrateSummary:
+    from compass_studio.calibration import calfile
+
+    if options.out is None:
+        return summary
+    if summary.report.fit is None:
+        log.warning("no fit to export to %s", options.out)
+        return summary
+    cal = calfile.CalibrationFile.from_report(
+        summary.report,
+        serial=summary.serial,
+        firmware=summary.firmware,
+        location=_location_dict(options),
+    )
+    try:
+        calfile.save(cal, options.out)
+    except OSError as exc:
+        failures.append(f"cannot write {options.out}: {exc.strerror or exc}")
+        return summary
+    return replace(summary, exported=options.out)
+
+
+def _store(
+    options: CalibrateOptions, summary: CalibrateSummary, failures: list[str]
+) -> CalibrateSummary:
+    from compass_studio.calibration import records
+
+    location = _location_dict(options)
+    loc = (location["lat_deg"], location["lon_deg"], location["alt_km"]) if location else None
+    record = records.record_from_report(
+        summary.report,
+        serial=summary.serial,
+        firmware=summary.firmware,
+        written=summary.written,
+        location=loc,
+        source=summary.source,
+    )
+    try:
+        with records.RecordStore(options.records_url) as store:
+            record_id = store.add(record)
+    except records.RecordStoreError as exc:
+        failures.append(f"the calibration record was not stored: {exc}")
+        return summary
+    return replace(summary, record_id=record_id)

@@ -19,7 +19,7 @@ from collections.abc import Coroutine, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from compass_studio.jobs.errors import BadInput, JobFailed
+from compass_studio.jobs.errors import BadInput, JobError, JobFailed
 from compass_studio.link import LinkSpec
 
 __all__ = [
@@ -203,7 +203,7 @@ async def run_ble(job: Coroutine[Any, Any, T], spec: LinkSpec) -> T:
     except OSError as exc:
         raise JobFailed(f"the {spec.description}: {exc.strerror or exc}") from exc
     except Exception as exc:
-        if spec.hci is None or isinstance(exc, BadInput | JobFailed):
+        if spec.hci is None or isinstance(exc, JobError):
             raise
         log.debug("HCI transport %s failed", spec.hci, exc_info=True)
         raise JobFailed(

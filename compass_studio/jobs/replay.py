@@ -132,7 +132,9 @@ def run_replay(options: ReplayOptions) -> ReplaySummary:
             unit_cal,
         )
     seconds = time.perf_counter() - start
-    log.info("replayed %d samples from %s to %s in %.2f s", rows, options.input, options.out, seconds)
+    log.info(
+        "replayed %d samples from %s to %s in %.2f s", rows, options.input, options.out, seconds
+    )
     return ReplaySummary(
         input=options.input,
         out=options.out,
