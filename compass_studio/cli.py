@@ -36,6 +36,8 @@ __all__ = ["NO_BLUETOOTH_STACK", "build_parser", "main"]
 
 log = logging.getLogger("compass_studio")
 
+#: Loggers kept to errors unless -v.
+QUIET_LOGGERS = ("compass_studio.session", "firmware_sim", "bumble")
 #: The signals that stop a stream with its data kept (exit status 128 + the number).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -286,7 +288,7 @@ async def _stream_with_signals(spec: LinkSpec, options: StreamOptions, stop: Any
 
 def cmd_stream(args: argparse.Namespace) -> int:
     from compass_studio.jobs.common import check_output
-    from compass_studio.jobs.stream import StopRequest, StreamOptions
+    from compass_studio.jobs.stream import LinkNeverCameBack, StopRequest, StreamOptions
     from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
 
     if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
@@ -307,6 +309,9 @@ def cmd_stream(args: argparse.Namespace) -> int:
     stop = StopRequest()
     try:
         summary = asyncio.run(_stream_with_signals(spec, options, stop))
+    except LinkNeverCameBack as exc:
+        _print_stream(exc.summary, options, args.json)
+        raise
     except asyncio.CancelledError:
         if stop.signal_name is None:
             raise
@@ -538,15 +543,35 @@ def _fail(message: str, status: int, *, prefix: str = "error: ") -> NoReturn:
     raise SystemExit(status)
 
 
+class _Stopped(BaseException):
+    """SIGTERM or SIGHUP outside a stream: unwinds like Ctrl-C, so no temporary file stays."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_stopped(signum: int, _frame: object) -> None:
+    raise _Stopped(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is not None:  # the GUI handles its own
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, _raise_stopped)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    if args.verbose == 0:
+        # the session's and the transports' running commentary (each disconnect, each
+        # reconnect try) is for -v; the jobs report what a user needs in one line
+        for name in QUIET_LOGGERS:
+            logging.getLogger(name).setLevel(logging.ERROR)
     handlers = {
         "scan": cmd_scan,
         "stream": cmd_stream,
@@ -561,7 +586,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.debug("%s", type(exc).__name__, exc_info=True)
         _fail(str(exc), exc.exit_code)
     except KeyboardInterrupt:
-        _fail("interrupted", 128 + int(signal.SIGINT))
+        _fail("stopped by SIGINT", 128 + int(signal.SIGINT), prefix="")
+    except _Stopped as stopped:
+        name = signal.Signals(stopped.signum).name
+        _fail(f"stopped by {name}", 128 + stopped.signum, prefix="")
     except MemoryError:
         _fail("out of memory", EXIT_FAILED)
 

@@ -60,6 +60,7 @@ from protocol.messages import AccelMode, CalibrationState, Status
 
 __all__ = [
     "ACCEL_MODES",
+    "LinkNeverCameBack",
     "StopRequest",
     "StreamOptions",
     "StreamSummary",
@@ -277,12 +278,22 @@ async def run_stream(
         raise write_failed(options.out, exc) from None
     if summary.link_lost_at_end and summary.stopped_by is None:
         lost_after = f" ({summary.gaps[-1].lost} samples lost after them)" if summary.gaps else ""
-        raise JobFailed(
+        raise LinkNeverCameBack(
+            summary,
             f"the link was lost at t_s={summary.last_t_s:.3f} and did not come back within the "
             f"stream's {options.duration_s:g} s; {summary.rows_written} rows kept in "
-            f"{options.out}{lost_after}"
+            f"{options.out}{lost_after}",
         )
     return summary
+
+
+class LinkNeverCameBack(JobFailed):
+    """The link was lost and did not come back before the stream's time was over; the
+    recording of what arrived is kept and `summary` describes it."""
+
+    def __init__(self, summary: StreamSummary, message: str) -> None:
+        super().__init__(message)
+        self.summary = summary
 
 
 def _nothing_received(options: StreamOptions) -> str:
@@ -336,6 +347,16 @@ async def _stream(spec: LinkSpec, options: StreamOptions, stop: StopRequest) -> 
 
     rings.warn_missed()
     stats, rows_written, tail_gap, lost_at_end = result
+    if session.link_losses and not lost_at_end:
+        lost_in_gaps = sum(g.lost for g in output.sink.gaps)
+        log.warning(
+            "the link dropped %d time(s) and came back: %d samples lost in %d gap(s) "
+            "(marked in %s)",
+            session.link_losses,
+            lost_in_gaps,
+            len(output.sink.gaps),
+            options.out,
+        )
     sink = output.sink
     gaps = tuple(sink.gaps)
     if options.mode == "raw":

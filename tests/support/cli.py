@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,18 +24,23 @@ def console_script() -> str:
 
 
 def run_cli(
-    *args: str | os.PathLike[str], timeout_s: float = 120.0
+    *args: str | os.PathLike[str],
+    timeout_s: float = 120.0,
+    env: dict[str, str] | None = None,
+    preexec_fn: Callable[[], None] | None = None,
 ) -> tuple[subprocess.CompletedProcess[str], float]:
-    """Run `compass-studio ARGS`; the finished process and its wall time in seconds."""
-    env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning"}
+    """Run `compass-studio ARGS` (`env`: extra environment variables); the finished process
+    and its wall time in seconds."""
+    full_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning", **(env or {})}
     start = time.perf_counter()
     proc = subprocess.run(
         [console_script(), *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout_s,
-        env=env,
+        env=full_env,
         check=False,
+        preexec_fn=preexec_fn,
     )
     return proc, time.perf_counter() - start
 
