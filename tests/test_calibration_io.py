@@ -148,6 +148,10 @@ def test_calfile_round_trip(tmp_path: Path, good_report: QualityReport) -> None:
         (lambda d: d["unit"].update(serial=-1), "'unit.serial'"),
         (lambda d: d.update(created="yesterday"), "ISO 8601"),
         (lambda d: d.update(units={"offset_ut": "mG"}), "'units'"),
+        (lambda d: d.update(model=4), "identity for model 4"),
+        (lambda d: d.update(model=7), "diagonal for model 7"),
+        (lambda d: d.update(fit_error_pct=1e9), r"'fit_error_pct' must be 0\.\.100"),
+        (lambda d: d.update(fit_error_pct=-0.5), r"'fit_error_pct' must be 0\.\.100"),
     ],
 )
 def test_calfile_import_gives_clear_errors(good_report: QualityReport, mutate, words) -> None:  # type: ignore[no-untyped-def]

@@ -111,3 +111,146 @@ def test_records_empty_store_and_bad_input(tmp_path: Path) -> None:
     proc, _ = run_cli("records", "--records", empty, "--csv", missing)
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     assert not missing.parent.exists()
+
+
+# ---------------------------------------------------------------------------- failures, versions
+
+
+def _fig8(tmp_path: Path) -> Path:
+    from compass_studio.recording import write_raw_recording
+    from firmware_sim.physics import simulate
+    from tests.support.cli import raw_from_sim
+
+    path = tmp_path / "fig8.csv"
+    write_raw_recording(path, raw_from_sim(simulate("figure-eight", rate_hz=50.0, duration_s=20.0)))
+    return path
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.mark.parametrize("fault", ["dead PostgreSQL", "corrupt SQLite", "read-only SQLite"])
+def test_a_failed_store_fails_the_job_in_one_line_and_keeps_the_calibration_file(
+    tmp_path: Path, fault: str
+) -> None:
+    from compass_studio.calibration import calfile
+    from tests.support.fs import read_only_dir
+
+    fig8 = _fig8(tmp_path)
+    out = tmp_path / "cal.json"
+    db_dir = tmp_path / "db"
+    db_dir.mkdir()
+    if fault == "dead PostgreSQL":
+        url = f"postgresql+psycopg2://nobody:secret@127.0.0.1:{_free_port()}/records"
+    elif fault == "corrupt SQLite":
+        (db_dir / "r.sqlite3").write_bytes(b"this is not a database, just some bytes\n" * 100)
+        url = f"sqlite:///{db_dir / 'r.sqlite3'}"
+    else:
+        url = f"sqlite:///{db_dir / 'r.sqlite3'}"
+        with RecordStore(url) as store:
+            store.add(_record(0x0A11, 1, "good", 0.4))
+    with read_only_dir(db_dir) if fault == "read-only SQLite" else _nothing():
+        proc, _ = run_cli("calibrate", "--input", fig8, "--out", out, "--records", url, "--json")
+        listing, _ = run_cli("records", "--records", url)
+    print(f"\n{fault}: {proc.stderr.strip()}")
+    assert proc.returncode == 1
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith("compass-studio: error: the calibration record was not stored: ")
+    assert "INSERT" not in line and "SELECT" not in line and "secret" not in line
+    assert json.loads(proc.stdout)["verdict"]  # the result is still printed
+    assert calfile.load(out).model in (4, 7, 10)  # and the calibration file written
+    if fault == "read-only SQLite":
+        assert listing.returncode == 0, listing.stderr  # reading a read-only store works
+    else:
+        assert listing.returncode == 1 and len(listing.stderr.splitlines()) == 1
+
+
+class _nothing:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+WRITER = """
+import datetime as dt, sys
+from compass_studio.calibration.records import CalibrationRecord, RecordStore
+url, who, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+I = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+with RecordStore(url) as store:
+    for i in range(n):
+        store.add(CalibrationRecord(
+            serial=who, firmware="1.0.0", created=dt.datetime.now(dt.UTC), model=4,
+            offset_ut=(float(i), 0.0, 0.0), soft_iron_inverse=I, field_ut=50.0,
+            fit_error_pct=1.0, rms_residual_ut=0.1, gaps_pct=1.0, variance_pct=1.0,
+            wobble_pct=1.0, sample_count=i, verdict="good"))
+"""
+
+
+def test_several_processes_writing_at_once_lose_nothing(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    url = f"sqlite:///{tmp_path / 'shared.sqlite3'}"  # created by the first of them
+    writers, each = 8, 25
+    procs = [
+        subprocess.Popen([sys.executable, "-c", WRITER, url, str(w), str(each)],
+                         stderr=subprocess.PIPE, text=True)
+        for w in range(writers)
+    ]  # fmt: skip
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0] * writers, errors
+    with RecordStore(url) as store:
+        records = store.list()
+    assert len(records) == writers * each
+    assert len({r.id for r in records}) == writers * each
+    for w in range(writers):
+        mine = sorted(r.sample_count for r in records if r.serial == w)
+        assert mine == list(range(each))
+
+
+def test_a_store_written_by_the_first_release_is_migrated_in_place(tmp_path: Path) -> None:
+    """`tests/data/records-v0.sqlite3` was written by the first release's record store (its
+    schema has no version: version 0); opening it migrates it and keeps every record."""
+    import shutil
+
+    from compass_studio.calibration.records import SCHEMA_VERSION
+
+    db = tmp_path / "v0.sqlite3"
+    shutil.copy(Path(__file__).parent / "data" / "records-v0.sqlite3", db)
+    url = f"sqlite:///{db}"
+    proc, _ = run_cli("records", "--records", url, "--json")
+    assert proc.returncode == 0, proc.stderr
+    listed = json.loads(proc.stdout)["records"]
+    assert [(r["serial"], r["verdict"], r["written"]) for r in listed] == [
+        (0x0A12, "refused", False),
+        (0x0A11, "good", True),
+    ]
+    assert listed[1]["offset_ut"] == [12.5, -3.25, 40.0] and listed[1]["station"] == "line-1"
+    assert all(r["source"] is None for r in listed)
+    with RecordStore(url) as store:
+        assert store.schema_version() == SCHEMA_VERSION
+        new_id = store.add(_record(0x0C33, 30, "good", 0.5))
+        assert new_id == 3 and {r.id for r in store.list()} == {1, 2, 3}
+    with RecordStore(url) as store:  # opening it again changes nothing
+        assert store.schema_version() == SCHEMA_VERSION and len(store.list()) == 3
+
+
+def test_a_store_from_a_newer_release_is_refused(tmp_path: Path) -> None:
+    import sqlite3
+
+    url = f"sqlite:///{tmp_path / 'new.sqlite3'}"
+    with RecordStore(url):
+        pass
+    with sqlite3.connect(tmp_path / "new.sqlite3") as conn:
+        conn.execute("UPDATE compass_studio_schema SET version = 99")  # every table
+    proc, _ = run_cli("records", "--records", url)
+    assert proc.returncode == 1
+    (line,) = proc.stderr.splitlines()
+    assert "schema version 99" in line and "newer" in line

@@ -116,3 +116,22 @@ def test_missing_input_and_bad_calibration_file(tmp_path: Path) -> None:
     assert "cal.json" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize("rate", [None, 40])
+def test_replay_in_small_chunks_writes_the_same_file(tmp_path: Path, rate: int | None) -> None:
+    """Chunked reading, resampling and writing give exactly the one-chunk file."""
+    from compass_studio.jobs.replay import ReplayOptions, run_replay
+
+    rec = raw_from_sim(simulate("wrist-walk", rate_hz=50.0, duration_s=20.0, seed=4))
+    src = tmp_path / "in.csv"
+    write_raw_recording(src, rec)
+    outs = []
+    for chunk_rows in (65536, 97):
+        out = tmp_path / f"out-{chunk_rows}.csv"
+        summary = run_replay(
+            ReplayOptions(input=src, out=out, tilt="gyro", rate_hz=rate, chunk_rows=chunk_rows)
+        )
+        assert summary.rows == (1000 if rate is None else 800)
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]

@@ -197,3 +197,82 @@ def test_written_text_is_the_documented_format(tmp_path: Path) -> None:
         b"1.000000,0.000,1.235,-2.000,1,,50.000\n"
         b"1.500000,,,0.000,0,0.500,\n"
     )
+
+
+# ---------------------------------------------------------------------------- reading in chunks
+
+
+def _chunks(path: Path, chunk_rows: int) -> list[RawRecording]:
+    from compass_studio.recording import RawRecordingReader
+
+    with RawRecordingReader(path, chunk_rows=chunk_rows, extras=True) as reader:
+        return list(reader)
+
+
+@pytest.mark.parametrize("gyro", [True, False])
+def test_reading_in_small_chunks_gives_the_whole_file(tmp_path: Path, gyro: bool) -> None:
+    rec = _random_recording(1000, gyro=gyro)
+    path = tmp_path / "raw.csv"
+    write_raw_recording(path, rec)
+    whole = read_raw_recording(path)
+    chunks = _chunks(path, 64)
+    assert len(chunks) >= 10 and max(len(c) for c in chunks) <= 64 * 2
+    assert sum(len(c) for c in chunks) == 1000
+    np.testing.assert_array_equal(np.concatenate([c.t_s for c in chunks]), whole.t_s)
+    np.testing.assert_array_equal(np.concatenate([c.mag_ut for c in chunks]), whole.mag_ut)
+    np.testing.assert_array_equal(np.concatenate([c.gyro_radps for c in chunks]), whole.gyro_radps)
+    assert sum((c.extra["seq"] for c in chunks), ()) == whole.extra["seq"]
+
+
+def test_comment_lines_after_the_header_are_accepted_wherever_they_stand(tmp_path: Path) -> None:
+    lines = [GOOD_HEADER] + [_row(i / 50) for i in range(300)]
+    lines.insert(101, "# gap: start_s=1.990000 end_s=2.500000 lost=25")
+    lines.insert(250, "#free text without a key")
+    lines.append("# stopped: SIGTERM at t_s=5.980000")
+    path = tmp_path / "marked.csv"
+    path.write_text("# unit: x\n" + "\n".join(lines) + "\n")
+    for chunk_rows in (7, 65536):
+        chunks = _chunks(path, chunk_rows)
+        assert sum(len(c) for c in chunks) == 300
+    rec = read_raw_recording(path)
+    assert len(rec) == 300 and dict(rec.metadata) == {"unit": "x"}
+
+
+def test_errors_in_later_chunks_name_the_right_line(tmp_path: Path) -> None:
+    lines = [GOOD_HEADER] + [_row(i / 50) for i in range(500)]
+    lines[377] = _row(376 / 50, "10,abc,30")  # file line 378 (the header is line 1)
+    path = tmp_path / "bad.csv"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordingError, match=f"{path}:378: column my_uT: not a number"):
+        _chunks(path, 50)
+    lines[377] = _row(376 / 50)
+    lines.insert(300, "")  # a blank line at a chunk boundary, data after it
+    path.write_text("\n".join(lines) + "\n\n\n")  # trailing blank lines are fine
+    with pytest.raises(RecordingError, match=f"{path}:301: blank line inside the data"):
+        _chunks(path, 50)
+    del lines[300]
+    lines[450] = _row(100 / 50)  # time goes back, many chunks after the start
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordingError, match=f"{path}:451: time goes backwards"):
+        _chunks(path, 50)
+
+
+def test_a_utf8_bom_is_not_part_of_the_first_column(tmp_path: Path) -> None:
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf# unit: x\n" + (GOOD_HEADER + "\n" + _row(0) + "\n").encode())
+    rec = read_raw_recording(path)
+    assert len(rec) == 1 and rec.metadata["unit"] == "x"
+    path.write_bytes(b"\xef\xbb\xbf" + (GOOD_HEADER + "\n" + _row(0) + "\n").encode())
+    assert len(read_raw_recording(path)) == 1
+
+
+def test_written_files_follow_the_umask(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    old = os.umask(0o027)
+    try:
+        write_raw_recording(tmp_path / "a.csv", _random_recording(3, gyro=False))
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.csv").stat().st_mode) == 0o640

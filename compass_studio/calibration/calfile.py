@@ -23,7 +23,9 @@ Format (version 1)::
     }
 
 Import checks every field and raises `CalFileError` naming the field and the problem; the
-coefficients must also pass the protocol's plausibility rules (what a unit would accept).
+coefficients must also pass the protocol's plausibility rules (what a unit would accept), and
+say no more than their model applies (model 4: W^-1 the identity; 7: diagonal), so a replay
+with the file computes what the unit it is written to would.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from compass_studio.calibration.model import (
 )
 from compass_studio.recording import atomic_write_text
 from protocol import Calibration, ProtocolError
+from protocol.calibration import FIT_ERROR_MAX_PCT
 
 FORMAT_NAME = "compass-studio-calibration"
 FORMAT_VERSION = 1
@@ -58,6 +61,7 @@ UNITS = {"offset_ut": "uT", "soft_iron_inverse": "1", "field_ut": "uT", "fit_err
 _SERIAL_MAX = 0xFFFFFFFF
 _SYMMETRY_TOLERANCE = 1e-6
 _DET_TOLERANCE = 1e-3
+_MODEL_TOLERANCE = 1e-6
 
 QualityValue = float | int | str | None
 
@@ -182,8 +186,9 @@ def from_dict(doc: object) -> CalibrationFile:
     matrix = _matrix(doc, "soft_iron_inverse")
     field_ut = _number(doc, "field_ut")
     fit_error = _number(doc, "fit_error_pct")
-    if fit_error < 0.0:
-        raise CalFileError(f"'fit_error_pct' must not be negative, got {fit_error}")
+    if not 0.0 <= fit_error <= FIT_ERROR_MAX_PCT:
+        raise CalFileError(f"'fit_error_pct' must be 0..{FIT_ERROR_MAX_PCT:g} %, got {fit_error}")
+    _check_model_shape(int(model_value), matrix)
     quality = doc.get("quality", {})
     if not isinstance(quality, dict) or not all(
         isinstance(v, int | float | str) or v is None for v in quality.values()
@@ -270,6 +275,24 @@ def _matrix(doc: dict[str, Any], key: str) -> Matrix3:
     if abs(det - 1.0) > _DET_TOLERANCE:
         raise CalFileError(f"'{key}' must have determinant 1, got {det:.6f}")
     return as_matrix3(m)
+
+
+def _check_model_shape(model: int, matrix: Matrix3) -> None:
+    """A model byte says which coefficients a unit applies: 4 parameters apply no soft iron
+    (W^-1 = identity), 7 only its diagonal. A file whose matrix says more would replay
+    differently from the unit it is written to, so it is refused."""
+    m = np.array(matrix)
+    if model == FitModel.HARD_IRON and not np.allclose(m, np.eye(3), atol=_MODEL_TOLERANCE):
+        raise CalFileError(
+            "'soft_iron_inverse' must be the identity for model 4 (hard iron only): "
+            "a unit applies no soft iron with it"
+        )
+    if model == FitModel.DIAGONAL and not np.allclose(
+        m, np.diag(np.diag(m)), atol=_MODEL_TOLERANCE
+    ):
+        raise CalFileError(
+            "'soft_iron_inverse' must be diagonal for model 7: a unit applies only its diagonal"
+        )
 
 
 def _unit(unit: object) -> tuple[int | None, str | None]:

@@ -238,7 +238,13 @@ def make_table(metadata: sa.MetaData, name: str = TABLE_NAME) -> sa.Table:
 
 
 def make_version_table(metadata: sa.MetaData) -> sa.Table:
-    return sa.Table(VERSION_TABLE_NAME, metadata, sa.Column("version", sa.Integer, nullable=False))
+    """The schema version of each records table in the database (one row per table)."""
+    return sa.Table(
+        VERSION_TABLE_NAME,
+        metadata,
+        sa.Column("table_name", sa.String(128), primary_key=True),
+        sa.Column("version", sa.Integer, nullable=False),
+    )
 
 
 class RecordStore:
@@ -290,8 +296,11 @@ class RecordStore:
             return None
         if VERSION_TABLE_NAME not in tables:
             return 0
+        versions = self._versions
         with self._engine.connect() as conn:
-            found = conn.execute(sa.select(sa.func.max(self._versions.c.version))).scalar()
+            found = conn.execute(
+                sa.select(versions.c.version).where(versions.c.table_name == self.table.name)
+            ).scalar()
         return 0 if found is None else int(found)
 
     def _prepare_once(self) -> None:
@@ -303,18 +312,21 @@ class RecordStore:
                 f"record store {display_url(self.url)}: schema version {version} was written "
                 f"by a newer Compass Studio (this one knows up to {SCHEMA_VERSION})"
             )
+        versions = self._versions
         with self._engine.begin() as conn:
             if version is None:
                 self._metadata.create_all(conn)
             else:
-                self._versions.create(conn, checkfirst=True)
-                conn.execute(sa.delete(self._versions))
+                versions.create(conn, checkfirst=True)
                 if version < 1:  # 0 -> 1: the `source` column
                     column = self.table.c.source.type.compile(dialect=conn.dialect)
                     conn.exec_driver_sql(
                         f"ALTER TABLE {self.table.name} ADD COLUMN source {column}"
                     )
-            conn.execute(sa.insert(self._versions).values(version=SCHEMA_VERSION))
+            conn.execute(sa.delete(versions).where(versions.c.table_name == self.table.name))
+            conn.execute(
+                sa.insert(versions).values(table_name=self.table.name, version=SCHEMA_VERSION)
+            )
 
     @property
     def dialect(self) -> str:
@@ -332,6 +344,10 @@ class RecordStore:
     def drop(self) -> None:
         """Drop the table (tests against a shared server clean up with this)."""
         self.table.drop(self._engine, checkfirst=True)
+        versions = self._versions
+        with self._engine.begin() as conn:
+            if sa.inspect(conn).has_table(versions.name):
+                conn.execute(sa.delete(versions).where(versions.c.table_name == self.table.name))
 
     def add(self, record: CalibrationRecord) -> int:
         """Store a record; returns its id (RecordStoreError if it could not be stored)."""
