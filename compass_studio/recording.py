@@ -294,7 +294,9 @@ class _TableReader:
         first = self._line + 1
         self._line += len(batch)
         numbers = list(range(first, first + len(batch)))
-        if not any(line[:1] in ("#", "\n", "\r", "") or not line.strip() for line in batch):
+        text = "".join(batch)
+        plain = "#" not in text and "\n\n" not in text and "\n\r\n" not in text
+        if plain and not text.startswith(("\n", "\r")):  # no comment, no blank line
             if batch and self._pending_blank is not None:
                 raise RecordingError(self.path, self._pending_blank, "blank line inside the data")
             return batch, numbers, not batch
@@ -855,10 +857,11 @@ class HeadingCsvWriter(_ChunkWriter):
                 raise ValueError(f"column length {len(values)} != {n} rows")
         if n == 0:
             return
-        heading = [_heading_number(v) for v in chunk.heading_deg.tolist()]
+        # `_heading_cell` in numbers: a heading that rounds to 360.000 is written as 0.000
+        heading = np.where(chunk.heading_deg >= _HEADING_WRAP_DEG, 0.0, chunk.heading_deg)
         rows = zip(
             chunk.t_s.tolist(),
-            heading,
+            heading.tolist(),
             chunk.roll_deg.tolist(),
             chunk.pitch_deg.tolist(),
             np.asarray(chunk.calibrated, dtype=bool).tolist(),
@@ -871,12 +874,8 @@ class HeadingCsvWriter(_ChunkWriter):
         self.rows_written += n
 
 
-def _heading_number(v: float) -> float:
-    """`_heading_cell`'s value as a number (NaN stays NaN)."""
-    if math.isnan(v):
-        return v
-    v = round(v, 3) % 360.0
-    return v if v < 360.0 else 0.0
+#: The smallest heading whose 3-decimal cell would read 360.000.
+_HEADING_WRAP_DEG = 359.9995
 
 
 @contextlib.contextmanager

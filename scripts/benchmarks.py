@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import re
@@ -90,6 +91,80 @@ def bench_replay(tmp: Path) -> list[Row]:
             "< 10 s",
             "compass-studio replay IN.csv --out OUT.csv --tilt gyro",
         )
+    ]
+
+
+def _write_big_recording(path: Path, size_bytes: int, rate_hz: float = 200.0) -> int:
+    """A raw recording of about `size_bytes` at `rate_hz`: 10 minutes of wrist-walk repeated
+    (its cells reformatted once, t_s continued); the number of rows."""
+    block = path.with_name("block.csv")
+    write_raw_recording(block, raw_recording("wrist-walk", rate_hz, 600.0, seed=2))
+    lines = block.read_text().splitlines(keepends=True)
+    header_at = next(i for i, line in enumerate(lines) if line.startswith("t_s,"))
+    head, body = lines[: header_at + 1], lines[header_at + 1 :]
+    rests = [line.split(",", 1)[1] for line in body]
+    block.unlink()
+    rows = 0
+    with path.open("w", encoding="utf-8") as handle:
+        handle.writelines(head)
+        written = sum(len(line) for line in head)
+        while written < size_bytes:
+            text = "".join([f"{(rows + i) / rate_hz:.6f},{rest}" for i, rest in enumerate(rests)])
+            handle.write(text)
+            written += len(text)
+            rows += len(rests)
+    return rows
+
+
+def _time_v(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MB) of the whole command, by `/usr/bin/time -v`."""
+    start = time.perf_counter()
+    proc = subprocess.run(
+        ["/usr/bin/time", "-v", *cmd], capture_output=True, text=True, check=False
+    )
+    wall_s = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+    match = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
+    rss_mb = int(match.group(1)) / 1024 if match else math.nan
+    return wall_s, rss_mb
+
+
+def bench_replay_1gb(tmp: Path, size_gb: float) -> list[Row]:
+    """Replay of a 1 GB recording at 200 Hz: throughput (rows of the whole command per wall
+    second) and peak RSS; calibrate's peak RSS on the same file would take hours of refits, so
+    it is measured on the first 5 % of it."""
+    src = tmp / "big.csv"
+    rows = _write_big_recording(src, int(size_gb * 1e9))
+    size_mb = src.stat().st_size / 1e6
+    out = tmp / "big-out.csv"
+    cmd = [console_script(), "replay", str(src), "--out", str(out), "--tilt", "gyro"]
+    wall_s, rss_mb = _time_v(cmd)
+    out.unlink()
+    part = tmp / "part.csv"
+    with src.open() as full, part.open("w") as cut:
+        for i, line in enumerate(full):
+            cut.write(line)
+            if i > rows // 20:
+                break
+    cal_cmd = [console_script(), "calibrate", "--input", str(part), "--records",
+               f"sqlite:///{tmp / 'r.sqlite3'}", "--json"]  # fmt: skip
+    cal_wall_s, cal_rss_mb = _time_v(cal_cmd)
+    part_mb = part.stat().st_size / 1e6
+    src.unlink()
+    return [
+        Row(
+            f"replay, {size_mb:,.0f} MB recording at 200 Hz ({rows:,} rows), whole command",
+            f"{rows / wall_s:,.0f} rows/s ({wall_s:.0f} s), peak RSS {rss_mb:.0f} MB",
+            ">= 200,000 rows/s, < 300 MB",
+            "/usr/bin/time -v compass-studio replay BIG.csv --out OUT.csv --tilt gyro",
+        ),
+        Row(
+            f"calibrate, {part_mb:,.0f} MB of that recording, whole command",
+            f"peak RSS {cal_rss_mb:.0f} MB ({cal_wall_s:.0f} s)",
+            "< 300 MB",
+            "/usr/bin/time -v compass-studio calibrate --input PART.csv --json",
+        ),
     ]
 
 
@@ -297,7 +372,10 @@ BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "calibration": lambda tmp, a: bench_calibration(tmp, range(a.seeds)),
     "live": lambda _tmp, a: bench_live_calibration(range(a.seeds)),
     "firmware": lambda _tmp, _a: bench_c_sizes(),
+    "replay-1gb": lambda tmp, a: bench_replay_1gb(tmp, a.big_gb),
 }
+#: Run only when named with --only (minutes, and 2 GB of disk).
+OPT_IN = frozenset({"replay-1gb"})
 
 
 def main() -> int:
@@ -305,10 +383,13 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--stream-s", type=float, default=60.0, help="stream length (s)")
     parser.add_argument("--seeds", type=int, default=5, help="figure-eight seeds")
+    parser.add_argument(
+        "--big-gb", type=float, default=1.0, help="replay-1gb: the recording's size (GB)"
+    )
     args = parser.parse_args()
     rows: list[Row] = []
     with tempfile.TemporaryDirectory(prefix="compass-bench-") as tmp:
-        for name in args.only or list(BENCHMARKS):
+        for name in args.only or [name for name in BENCHMARKS if name not in OPT_IN]:
             print(f"running {name} ...", file=sys.stderr, flush=True)
             rows += BENCHMARKS[name](Path(tmp), args)
     cpu = platform.processor() or platform.machine()

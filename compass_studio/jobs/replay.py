@@ -61,10 +61,10 @@ class ReplaySummary:
 
 
 def _calibration_choice(text: str) -> CalibrationChoice:
-    from compass_studio.calibration import calfile
-
     if text in ("auto", "none"):
         return text  # type: ignore[return-value]
+    from compass_studio.calibration import calfile  # the calibration package imports scipy
+
     path = Path(text)
     if not path.exists():
         raise BadInput(f"{path}: file not found")
