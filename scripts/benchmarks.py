@@ -116,8 +116,9 @@ def _write_big_recording(path: Path, size_bytes: int, rate_hz: float = 200.0) ->
     return rows
 
 
-def _time_v(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of the whole command, by `/usr/bin/time -v`."""
+def _time_v(cmd: list[str]) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + system) and peak RSS (MB) of the whole command, by
+    `/usr/bin/time -v`."""
     start = time.perf_counter()
     proc = subprocess.run(
         ["/usr/bin/time", "-v", *cmd], capture_output=True, text=True, check=False
@@ -127,7 +128,10 @@ def _time_v(cmd: list[str]) -> tuple[float, float]:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     match = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
     rss_mb = int(match.group(1)) / 1024 if match else math.nan
-    return wall_s, rss_mb
+    cpu_s = sum(
+        float(m) for m in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", proc.stderr)
+    )
+    return wall_s, cpu_s, rss_mb
 
 
 def bench_replay_1gb(tmp: Path, size_gb: float) -> list[Row]:
@@ -139,7 +143,7 @@ def bench_replay_1gb(tmp: Path, size_gb: float) -> list[Row]:
     size_mb = src.stat().st_size / 1e6
     out = tmp / "big-out.csv"
     cmd = [console_script(), "replay", str(src), "--out", str(out), "--tilt", "gyro"]
-    wall_s, rss_mb = _time_v(cmd)
+    wall_s, cpu_s, rss_mb = _time_v(cmd)
     out.unlink()
     part = tmp / "part.csv"
     with src.open() as full, part.open("w") as cut:
@@ -149,13 +153,14 @@ def bench_replay_1gb(tmp: Path, size_gb: float) -> list[Row]:
                 break
     cal_cmd = [console_script(), "calibrate", "--input", str(part), "--records",
                f"sqlite:///{tmp / 'r.sqlite3'}", "--json"]  # fmt: skip
-    cal_wall_s, cal_rss_mb = _time_v(cal_cmd)
+    cal_wall_s, _cal_cpu_s, cal_rss_mb = _time_v(cal_cmd)
     part_mb = part.stat().st_size / 1e6
     src.unlink()
     return [
         Row(
             f"replay, {size_mb:,.0f} MB recording at 200 Hz ({rows:,} rows), whole command",
-            f"{rows / wall_s:,.0f} rows/s ({wall_s:.0f} s), peak RSS {rss_mb:.0f} MB",
+            f"{rows / wall_s:,.0f} rows/s ({wall_s:.0f} s wall; {rows / cpu_s:,.0f} rows per "
+            f"CPU second), peak RSS {rss_mb:.0f} MB",
             ">= 200,000 rows/s, < 300 MB",
             "/usr/bin/time -v compass-studio replay BIG.csv --out OUT.csv --tilt gyro",
         ),
