@@ -483,8 +483,10 @@ def link_cases(tmp: Path, _rec: Path) -> Group:
     g = Group(
         "the emulator's controller process killed 3 s into a 16 s stream and restarted 3 s "
         "later; killed for good",
-        "what the outage itself lost (counted in `lost`, a `# gap:` line); nothing received",
-        "kill -9 the `python -m firmware_sim serve` of `compass-studio stream --hci ...`",
+        "the samples of the outage itself (counted in `lost`, a `# gap:` line); nothing that "
+        "arrived",
+        "kill -9 SERVE_PID during compass-studio stream --hci tcp-client:127.0.0.1:PORT "
+        "--rate 50 --duration 16 --out h.csv",
     )
     for restart in (True, False):
         d = tmp / f"link-{restart}"
@@ -522,7 +524,7 @@ def signal_cases(tmp: Path, _rec: Path) -> Group:
         "SIGINT, SIGTERM, SIGHUP during a stream; SIGTERM before the first sample",
         "nothing received is lost (the file ends `# stopped: SIGNAL at t_s=T`); nothing "
         "written when nothing arrived",
-        "kill -TERM the `compass-studio stream --sim ...` process",
+        "kill -TERM PID of compass-studio stream --sim --rate 50 --duration 60 --out h.csv",
     )
     for sig, status in ((signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)):
         d = tmp / f"sig-{sig.name}"
