@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 from compass_studio.jobs.common import NO_BLUETOOTH_STACK, check_duration, link_spec
 from compass_studio.jobs.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadInput, JobError
+from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
 
 if TYPE_CHECKING:
     from compass_studio.jobs.calibrate import CalibrateSummary
@@ -144,6 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     gui.add_argument(
         "--connect", action="store_true", dest="auto_connect", help="GUI: connect at start-up"
     )
+    gui.add_argument(
+        "--soak", type=_positive_float, metavar="S", help="GUI: run the liveness soak for S s"
+    )
+    gui.add_argument("--rate", type=int, default=200, metavar="HZ", help="soak: rate (200)")
+    gui.add_argument("--mode", choices=("heading", "raw"), default="raw", help="soak: streams")
+    gui.add_argument(
+        "--soak-write", action="store_true", help="soak: also write the calibration once"
+    )
+    gui.add_argument("--json", action="store_true", help="soak: figures as one JSON line")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log on stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -289,7 +299,6 @@ async def _stream_with_signals(spec: LinkSpec, options: StreamOptions, stop: Any
 def cmd_stream(args: argparse.Namespace) -> int:
     from compass_studio.jobs.common import check_output
     from compass_studio.jobs.stream import LinkNeverCameBack, StopRequest, StreamOptions
-    from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
 
     if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
         raise BadInput(f"--rate {args.rate}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
@@ -521,7 +530,18 @@ def cmd_gui(args: argparse.Namespace) -> int:
             "use a command: compass-studio {scan,stream,calibrate,replay,records} --help\n"
         )
         return EXIT_FAILED
+    soak = None
+    if args.soak is not None:
+        from compass_studio.gui.soak import SoakOptions
+
+        if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
+            raise BadInput(
+                f"--rate {args.rate}: the unit streams at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz"
+            )
+        soak = SoakOptions(args.soak, rate_hz=args.rate, mode=args.mode, write=args.soak_write)
     result: int = gui.main(
+        soak=soak,
+        json_out=bool(args.json),
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,

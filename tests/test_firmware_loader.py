@@ -4,7 +4,6 @@ argument, and the C packers against an independent struct-based reference and pr
 from __future__ import annotations
 
 import ctypes
-import importlib.machinery
 import re
 import struct
 from pathlib import Path
@@ -42,7 +41,7 @@ def test_abi_and_struct_sizes_match() -> None:
 
 
 def test_loader_errors_are_clear(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(importlib.machinery, "EXTENSION_SUFFIXES", [".nothing-here"])
+    monkeypatch.setattr(native, "LIBRARY_FILENAME", "nothing-here.so")
     with pytest.raises(FirmwareError, match="pip install -e"):
         native._find_library()
     monkeypatch.undo()
@@ -198,9 +197,10 @@ def test_fifo_packets_from_the_running_compass() -> None:
 
 
 def _header_defines() -> dict[str, str]:
-    header = Path(native.__file__).with_name("c") / "compass.h"
+    """Every #define of the module's headers (compass.h and the per-module headers it includes)."""
+    headers = sorted((Path(native.__file__).with_name("c")).glob("compass*.h"))
     defines = {}
-    for line in header.read_text().splitlines():
+    for line in "\n".join(h.read_text() for h in headers).splitlines():
         m = re.match(r"#define (COMPASS_\w+) +([^/]+?)\s*(?:/\*.*)?$", line)
         if m:
             defines[m.group(1)] = m.group(2)
