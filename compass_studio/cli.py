@@ -520,18 +520,6 @@ def cmd_records(args: argparse.Namespace) -> int:
 
 
 def cmd_gui(args: argparse.Namespace) -> int:
-    import importlib
-
-    try:
-        gui = importlib.import_module("compass_studio.gui")
-    except ModuleNotFoundError as exc:
-        if exc.name != "compass_studio.gui":
-            raise
-        sys.stderr.write(
-            "compass-studio: the GUI is not installed in this build yet; "
-            "use a command: compass-studio {scan,stream,calibrate,replay,records} --help\n"
-        )
-        return EXIT_FAILED
     soak = None
     if args.soak is not None:
         from compass_studio.gui.soak import SoakOptions
@@ -541,9 +529,10 @@ def cmd_gui(args: argparse.Namespace) -> int:
                 f"--rate {args.rate}: the unit streams at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz"
             )
         soak = SoakOptions(args.soak, rate_hz=args.rate, mode=args.mode, write=args.soak_write)
-    result: int = gui.main(
-        soak=soak,
-        json_out=bool(args.json),
+    from compass_studio.gui.app import run
+    from compass_studio.gui.options import GuiOptions
+
+    options = GuiOptions(
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,
@@ -552,7 +541,7 @@ def cmd_gui(args: argparse.Namespace) -> int:
         location=args.location,
         auto_connect=bool(args.auto_connect),
     )
-    return result
+    return run(options, soak=soak, json_out=bool(args.json))
 
 
 # --------------------------------------------------------------------------------------------

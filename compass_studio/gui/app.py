@@ -1,10 +1,9 @@
 """Start the studio: the QApplication, the program's one asyncio loop (qasync) and the window.
 
-Owns `run(options) -> int`, the GUI's entry point (`compass_studio.gui.main` and the CLI's
-no-subcommand path call it). The qasync loop runs on the Qt GUI thread for the program's whole
-lifetime; BLE (bleak over Bumble or the OS stack), the display timer and every command share it.
-When the window closes the controller stops the stream, disconnects and closes the link before
-the loop ends.
+Owns `run(options) -> int`, the GUI's entry point (the CLI's no-subcommand path calls it).
+The qasync loop runs on the Qt GUI thread for the program's whole lifetime; BLE (bleak over
+Bumble or the OS stack), the display clock and every command share it. When the window closes
+the controller stops the stream, disconnects and closes the link before the loop ends.
 """
 
 from __future__ import annotations
