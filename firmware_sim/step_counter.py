@@ -1,4 +1,4 @@
-"""The unit's other accelerometer activity: a step counter (seed sec. 4.5).
+"""The unit's other accelerometer activity: a step counter (the thesis's sec. 4.5).
 
 Owns `StepCounter`: it configures the FXOS8700CQ its own way (+-2 g, 50 Hz, accelerometer only,
 low-noise, data-ready interrupt on INT1), reads the accelerometer through the register bus at

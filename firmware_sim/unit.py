@@ -4,7 +4,7 @@ Owns `EmulatedUnit`, `Notification` and `UnitWriteError`. Pure and deterministic
 Bumble, no clock. Whoever hosts the unit (the GATT peripheral in gatt_server.py, a test, the CLI)
 calls it from ONE thread/event loop; the unit's time only moves in `advance()`.
 
-Sample path, as on the device (issue 4, seed sec. 6):
+Sample path, as on the device (the thesis's sec. 6; docs/algorithm.md):
 physics (physics.Simulator: scenario + board + Earth field + noise + radio interference)
 -> quantised counts (physics.to_counts rules) -> FXOS8700CQ/FXAS21002C data registers
 (fxos8700.SensorRegisters) -> the driver's burst read (fxos8700.read_compass_sample)

@@ -1,4 +1,4 @@
-"""compass_data: the 16-byte packet of eight headings (the seed's FIFO).
+"""compass_data: the 16-byte packet of eight headings (the thesis's FIFO, docs/algorithm.md).
 
 Owns `HeadingPacket`. Pure, stdlib only; any thread or event loop.
 """
