@@ -1,4 +1,4 @@
-"""Recording file formats: the raw sensor recording CSV and the heading CSV (the README's "File formats").
+"""Recording file formats: the raw sensor recording CSV and the heading CSV (README: formats).
 
 Owns reading with strict validation (every problem is a `RecordingError` naming the file, the
 line and the problem) and atomic writing (a temporary file in the target directory, renamed over

@@ -168,7 +168,8 @@ def _lookup(
 
 
 def roll_pitch_deg(gravity: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Roll and pitch (the thesis's eqs. 4 and 6, docs/algorithm.md; our frame) from (N, 3) specific-force directions."""
+    """Roll and pitch (docs/algorithm.md: the thesis's eqs. 4 and 6, our frame) from (N, 3)
+    specific-force directions."""
     gx, gy, gz = gravity[:, 0], gravity[:, 1], gravity[:, 2]
     roll = np.arctan2(gy, gz)
     pitch = np.arctan2(-gx, gy * np.sin(roll) + gz * np.cos(roll))

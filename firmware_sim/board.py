@@ -9,7 +9,7 @@ device frame (Earth + magnets), V the hard-iron vector (battery, PCB, fixed in t
 and W the soft-iron matrix (symmetric, positive definite, normalised to det 1 so that the fitted
 field magnitude equals the external field; its inverse is what the protocol carries).
 
-Radio interference (the thesis's sec. 4.4): while the unit transmits, the radio's current makes a small
+Radio interference (thesis sec. 4.4): while the unit transmits, the radio's current makes a small
 field along a fixed board direction, present only during the transmit burst at the start of
 every connection event. The magnetometer integrates over a short acquisition window before each
 sample, so a sample sees `radio_interference_ut * duty` with duty in [0, 1] the fraction of its
@@ -84,7 +84,7 @@ class BoardDistortion:
     @classmethod
     def for_unit(cls, seed: int) -> BoardDistortion:
         """A typical Oloni board: the magnetometer sits against the battery, so one axis carries
-        several hundred uT of hard iron (600-950 uT of the +-1200 uT range, the thesis's sec. 7), the
+        several hundred uT of hard iron (600-950 uT of the +-1200 uT range, thesis sec. 7), the
         others tens of uT; soft iron a few % off identity; radio interference ~1-2 uT."""
         rng = np.random.default_rng([_STREAM_BOARD, seed])
         hard = rng.uniform(-120.0, 120.0, 3)

@@ -8,7 +8,7 @@ aligned with MAGNETIC north: x = magnetic north, y = west, z = up (so truth head
 magnetic; geographic heading = magnetic heading + declination). Orientation is the rotation
 matrix R (device -> world: v_world = R v_device), R = Rz(yaw) Ry(pitch) Rx(roll) with
 yaw = -heading (heading is clockwise from north, seen from above). This is the decomposition the
-firmware's tilt equations (the thesis's eqs. 4, 6, 8; docs/algorithm.md) invert: roll = atan2(fy, fz), pitch positive when
+firmware's tilt equations (docs/algorithm.md) invert: roll = atan2(fy, fz), pitch positive when
 x points below the horizon (the right-hand rule about y), heading = atan2(BTy, BTx).
 
 Each scenario gives, for an array of times in seconds:
@@ -20,7 +20,7 @@ Each scenario gives, for an array of times in seconds:
 - `steps(t)` -> (N,) int, steps taken so far (wrist-walk).
 
 Scenarios (SCENARIOS):
-- static-flat: level and perfectly still at one heading (from the random seed). One buffer cell only.
+- static-flat: level and perfectly still at one heading (from the seed). One buffer cell only.
 - figure-eight: the thesis's calibration motion, a tumbling figure-eight: the hand traces a
   figure-eight in the air while the wrist keeps rolling the unit over (1/8 turn/s), nods it
   +-80 deg in pitch at 3.3x that rate and turns the heading (1 turn per 7 s): peak body rate
