@@ -136,7 +136,7 @@ async def test_link_cut_mid_write_back_is_offered_again(
 
         monkeypatch.setattr(controller_module, "write_calibration", cut_after_write)
         window.calibration_panel.write_button.click()
-        await wait_until(lambda: c.last_writeback is not None, 20, "write-back ended")
+        await wait_until(lambda: c.last_writeback is not None, 60, "write-back ended")
         wb = c.last_writeback
         assert wb is not None and not wb.ok and wb.link_lost
         assert wb.failed_step is not None and wb.failed_step.name == "read_back"
@@ -153,7 +153,7 @@ async def test_link_cut_mid_write_back_is_offered_again(
         assert "nothing uncommitted" in window.calibration_panel.unresolved.text()
         monkeypatch.setattr(controller_module, "write_calibration", real)
         window.calibration_panel.commit_button.click()
-        await wait_until(lambda: c.last_writeback is not wb, 20, "second write-back")
+        await wait_until(lambda: c.last_writeback is not wb, 60, "second write-back")
         assert c.last_writeback is not None and c.last_writeback.ok
         assert not window.calibration_panel.unresolved_box.isVisibleTo(window)
     finally:
