@@ -155,6 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     gui.add_argument("--json", action="store_true", help="soak: figures as one JSON line")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log on stderr")
+    parser.add_argument(
+        "--version", action="store_true", help="print the version (studio, protocol, firmware ABI)"
+    )
+    parser.add_argument(
+        "--install-desktop-entry",
+        action="store_true",
+        help="add the studio to the desktop's application menu (XDG desktop entry and icon)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     scan = sub.add_parser("scan", help="list units advertising the compass service")
@@ -566,13 +574,30 @@ def _raise_stopped(signum: int, _frame: object) -> None:
     raise _Stopped(signum)
 
 
+def _desktop(args: argparse.Namespace) -> int:
+    from compass_studio.desktop import install_desktop_entry, version_line
+
+    if args.version:
+        sys.stdout.write(version_line() + "\n")
+        return EXIT_OK
+    try:
+        entry, icon = install_desktop_entry()
+    except OSError as exc:
+        _fail(f"cannot write the desktop entry: {exc}", EXIT_FAILED)
+    sys.stdout.write(f"desktop entry {entry}\nicon {icon}\n")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.version or args.install_desktop_entry:
+        return _desktop(args)
     if args.command is not None:  # the GUI handles its own
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, _raise_stopped)
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no SIGHUP on Windows
+            if sig is not None:
+                signal.signal(sig, _raise_stopped)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s %(name)s: %(message)s",

@@ -43,6 +43,7 @@ from bleak.backends.device import BLEDevice
 from bleak.backends.scanner import AdvertisementData
 from bleak.exc import BleakError
 
+from compass_studio.paths import user_data_dir
 from protocol.gatt import COMPASS_DATA, SERVICE_UUID
 
 log = logging.getLogger(__name__)
@@ -83,13 +84,7 @@ def default_sim_nvm_dir() -> Path:
     override = os.environ.get(SIM_NVM_DIR_ENV)
     if override:
         return Path(override)
-    if sys.platform == "win32":
-        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
-    elif sys.platform == "darwin":
-        base = Path.home() / "Library" / "Application Support"
-    else:
-        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
-    return base / "compass-studio" / "emulator"
+    return user_data_dir() / "emulator"
 
 
 def sim_nvm_path(nvm_dir: Path, serial: int) -> Path:

@@ -14,7 +14,7 @@ DEBIAN_PACKAGES=(
     python3-venv gcc make
     xvfb libxcb-icccm4 libxcb-keysyms1 libxcb-cursor0 libxkbcommon-x11-0 libegl1 libgl1
     libfontconfig1 libdbus-1-3
-    gcc-arm-none-eabi libnewlib-arm-none-eabi
+    gcc-arm-none-eabi libnewlib-arm-none-eabi gcc-mingw-w64-x86-64
     postgresql
 )
 missing=()

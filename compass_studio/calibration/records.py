@@ -23,7 +23,6 @@ import csv
 import datetime as dt
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from typing import IO, Any, TypeVar
 import sqlalchemy as sa
 
 from compass_studio.calibration.model import RECORDED_FIGURES, Matrix3, QualityReport, Vector3
+from compass_studio.paths import user_data_dir
 from compass_studio.recording import atomic_open
 
 T = TypeVar("T")
@@ -69,17 +69,6 @@ def display_url(url: str) -> str:
         return sa.engine.make_url(url).render_as_string(hide_password=True)
     except sa.exc.ArgumentError:
         return url
-
-
-def user_data_dir() -> Path:
-    """Where the studio keeps its data on this OS."""
-    if sys.platform.startswith("win"):
-        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
-    elif sys.platform == "darwin":
-        base = Path.home() / "Library" / "Application Support"
-    else:
-        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
-    return base / "compass-studio"
 
 
 def _engine_options(url: str) -> dict[str, Any]:

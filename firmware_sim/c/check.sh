@@ -5,7 +5,8 @@
 #  (2) a build WITHOUT USE_COMPASS that compiles and contains no compass_ symbol;
 #  (3) the C smoke program (tests/smoke.c) under AddressSanitizer + UBSan;
 #  (4) the Cortex-M4F build (arm-none-eabi-gcc), its .text/.data/.bss sizes, and no software
-#      double-precision helper (__aeabi_d*) or double libm call referenced.
+#      double-precision helper (__aeabi_d*) or double libm call referenced;
+#  (5) the Windows cross-compile (Debian's mingw-w64) into a DLL that exports the API.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -92,6 +93,19 @@ if grep -q '^__aeabi_d' <<<"$undefined"; then
 fi
 if grep -Eq '^(sin|cos|tan|asin|acos|atan|atan2|sqrt|floor|fabs|pow|exp|log)$' <<<"$undefined"; then
     echo "FAIL: the ARM objects call double-precision libm functions" >&2
+    exit 1
+fi
+
+echo "-- (5) Windows cross-compile (${MINGW_CC:=x86_64-w64-mingw32-gcc}): a DLL exporting the API"
+if ! command -v "$MINGW_CC" >/dev/null; then
+    echo "FAIL: $MINGW_CC not found (Debian: gcc-mingw-w64-x86-64)" >&2
+    exit 1
+fi
+"$MINGW_CC" "${HOST_FLAGS[@]}" -DUSE_COMPASS -I. -shared -o "$tmp/compass.dll" "${SOURCES[@]}"
+exported=$(x86_64-w64-mingw32-objdump -p "$tmp/compass.dll" | grep -c ' compass_' || true)
+echo "   compass.dll exports $exported compass_ functions"
+if [ "$exported" -lt 10 ]; then
+    echo "FAIL: the Windows DLL exports too few compass_ functions" >&2
     exit 1
 fi
 echo "-- firmware C checks passed"
