@@ -1,6 +1,6 @@
 """Which raw samples the fits see: a bounded set of well-separated, unaveraged samples.
 
-Owns `SampleSelector`. Rules (issue 5; NXP and ArduPilot do the same):
+Owns `SampleSelector`. Rules (NXP and ArduPilot do the same):
 - a raw sample is never averaged with another: it is kept as measured or dropped;
 - a sample closer than `min_separation_ut` (5 uT) to a kept one adds nothing and is dropped;
   once a centre estimate is known (`set_centre`, from the last fit), a sample whose direction
@@ -27,6 +27,8 @@ import numpy.typing as npt
 from compass_studio.calibration.model import FloatArray, readonly
 
 AXES = ("X", "Y", "Z")
+#: `offer_many` blocks longer than this are thinned at once before the one-by-one rules
+BULK_ROWS = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +172,8 @@ class SampleSelector:
         accels = None if accel_mps2 is None else np.asarray(accel_mps2, float).reshape(n, 3)
         times = np.zeros(n) if t_s is None else np.asarray(t_s, dtype=np.float64).reshape(n)
         sats = None if saturated is None else np.asarray(saturated, dtype=bool).reshape(n, -1)
+        if n > BULK_ROWS:
+            return self._offer_bulk(mags, accels, times, sats)
         kept = 0
         for i in range(n):
             kept += self.offer(
@@ -192,6 +196,39 @@ class SampleSelector:
         )
 
     # --- internals ---------------------------------------------------------------------------
+    def _offer_bulk(
+        self,
+        mags: FloatArray,
+        accels: FloatArray | None,
+        times: FloatArray,
+        sats: npt.NDArray[np.bool_] | None,
+    ) -> int:
+        """`offer_many` for a long block (a recording): saturated and non-finite rows are
+        counted at once, and of the samples sharing a cube of side `min_separation_ut` (near
+        duplicates, of which the one-by-one rules keep one) only the newest is offered, one by
+        one in time order. The kept set is for coverage, the dip and the views: the fit sees
+        every sample through the scatter matrix."""
+        n = len(mags)
+        flags = np.zeros((n, 3), dtype=bool)
+        if sats is not None and sats.shape[1] == 3:
+            flags = sats.copy()
+        elif sats is not None:
+            flags[np.arange(n), np.argmax(np.abs(mags), axis=1)] = sats[:, 0]
+        elif self.saturation_ut is not None:
+            flags = np.abs(mags) >= self.saturation_ut
+        for axis in range(3):
+            self._saturated[axis] += int(flags[:, axis].sum())
+        usable = ~flags.any(axis=1) & np.all(np.isfinite(mags), axis=1)
+        rows = np.flatnonzero(usable)
+        keys = np.floor(mags[rows[::-1]] / self.min_separation_ut)
+        _, last = np.unique(keys, axis=0, return_index=True)  # first of the reversed: newest
+        chosen = rows[::-1][np.sort(last)][::-1]
+        self._offered += n - len(chosen)
+        kept = 0
+        for i in chosen:
+            kept += self.offer(mags[i], None if accels is None else accels[i], float(times[i]))
+        return kept
+
     def _saturation(self, m: FloatArray, saturated: npt.ArrayLike | None) -> npt.NDArray[np.bool_]:
         if saturated is not None:
             return _axes_flags(np.asarray(saturated, dtype=bool), m)
