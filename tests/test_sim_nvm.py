@@ -192,18 +192,19 @@ def test_serve_comes_up_with_a_corrupt_nvm_file(tmp_path: Path, how: str) -> Non
          "--nvm-dir", str(tmp_path), "--exit-with-stdin"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    try:
-        assert proc.stdout is not None and proc.stdin is not None
-        line = proc.stdout.readline()
-        assert line.startswith("listening on tcp-server:127.0.0.1:"), line
-        proc.stdin.close()
-        assert proc.wait(timeout=30) == 0
-        assert proc.stderr is not None
-        err = proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    with proc:  # closes the pipes
+        try:
+            assert proc.stdout is not None and proc.stdin is not None
+            line = proc.stdout.readline()
+            assert line.startswith("listening on tcp-server:127.0.0.1:"), line
+            proc.stdin.close()
+            assert proc.wait(timeout=30) == 0
+            assert proc.stderr is not None
+            err = proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     nvm_lines = [ln for ln in err.splitlines() if "NVM file" in ln]
     assert len(nvm_lines) == 1 and "uncalibrated" in nvm_lines[0], err
     assert "Traceback" not in err

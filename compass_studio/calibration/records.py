@@ -313,15 +313,14 @@ class RecordStore:
                 self._metadata.create_all(conn)
             else:
                 versions.create(conn, checkfirst=True)
-                if version < 1:  # 0 -> 1: the `source` column
-                    column = self.table.c.source.type.compile(dialect=conn.dialect)
-                    conn.exec_driver_sql(
-                        f"ALTER TABLE {self.table.name} ADD COLUMN source {column}"
-                    )
-                if version < 2:  # 1 -> 2: the predicted heading error figures
-                    for name in _ADDED_FLOAT_COLUMNS:
+                # every column a newer version added (1: source; 2: the predicted heading
+                # error figures), where the older table lacks it
+                have = {c["name"] for c in sa.inspect(conn).get_columns(self.table.name)}
+                for name in ("source", *_ADDED_FLOAT_COLUMNS):
+                    if name not in have:
+                        column = self.table.c[name].type.compile(dialect=conn.dialect)
                         conn.exec_driver_sql(
-                            f"ALTER TABLE {self.table.name} ADD COLUMN {name} FLOAT"
+                            f"ALTER TABLE {self.table.name} ADD COLUMN {name} {column}"
                         )
             conn.execute(sa.delete(versions).where(versions.c.table_name == self.table.name))
             conn.execute(

@@ -121,6 +121,7 @@ class StudioController(QObject):
         self.status_read_s: collections.deque[float] = collections.deque(maxlen=3600)
         self._tasks: set[asyncio.Task[Any]] = set()
         self._closed = False
+        self._loop_time = asyncio.get_running_loop().time
         site = options.site()
         if site is not None:
             self.set_site(site)
@@ -150,7 +151,8 @@ class StudioController(QObject):
         return self.busy_ops.current
 
     def loop_time(self) -> float:
-        return asyncio.get_running_loop().time()
+        """The loop's clock (what the session stamps arrivals with), also between runs."""
+        return self._loop_time()
 
     async def stop_reconnecting(self) -> None:
         if self.session is not None:
