@@ -187,11 +187,12 @@ def test_format_1_files_of_earlier_emulators_are_read_and_migrated(tmp_path: Pat
 def test_serve_comes_up_with_a_corrupt_nvm_file(tmp_path: Path, how: str) -> None:
     path = _committed_file(tmp_path)
     _damage(path, how)
-    with subprocess.Popen(  # closes the pipes on the way out (warnings are errors)
+    proc = subprocess.Popen(
         [sys.executable, "-m", "firmware_sim", "serve", "--hci", "tcp-server:127.0.0.1:0",
          "--nvm-dir", str(tmp_path), "--exit-with-stdin"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    ) as proc:  # fmt: skip
+    )  # fmt: skip
+    with proc:  # closes the pipes
         try:
             assert proc.stdout is not None and proc.stdin is not None
             line = proc.stdout.readline()
