@@ -203,7 +203,7 @@ def test_an_older_record_table_gets_the_new_columns(tmp_path: Path) -> None:
     old_cols = [
         sa.Column(c.name, c.type, primary_key=c.primary_key, nullable=c.nullable)
         for c in new.columns
-        if not c.name.startswith("predicted_")
+        if not c.name.startswith("predicted_") and c.name != "source"  # the first schema
     ]
     sa.Table(new.name, metadata, *old_cols).create(engine)
     engine.dispose()
