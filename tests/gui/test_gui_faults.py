@@ -29,6 +29,8 @@ pytest.importorskip("firmware_sim.unit")
 
 #: the largest minimum window a 1366x768 laptop screen shows whole (less a task bar)
 LAPTOP_PX = (1366, 740)
+#: how long the stale-data test keeps the unit's radio quiet (s)
+STALL_S = 4.0
 
 
 def _window(options: GuiOptions) -> MainWindow:
@@ -135,7 +137,9 @@ async def test_link_cut_mid_write_back_is_offered_again(
             return await real(CutAfterWrite(), calibration, **kw)
 
         monkeypatch.setattr(controller_module, "write_calibration", cut_after_write)
-        window.calibration_panel.write_button.click()
+        button = window.calibration_panel.write_button
+        await wait_until(button.isEnabled, 10, "Write to unit enabled")
+        button.click()
         await wait_until(lambda: c.last_writeback is not None, 60, "write-back ended")
         wb = c.last_writeback
         assert wb is not None and not wb.ok and wb.link_lost
@@ -173,7 +177,7 @@ async def test_stale_data_is_marked_and_the_window_fits_a_laptop(qtbot: QtBot) -
         assert not window.heading_plot.stale_label.isVisibleTo(window)
         session = c.session
         assert session is not None and c.link is not None
-        c.link.emulated.faults.stall(60_000)  # the unit goes quiet, the link stays up
+        c.link.emulated.faults.stall(STALL_S * 1000)  # the unit goes quiet, the link stays up
         await wait_until(
             lambda: window.heading_plot.stale_label.isVisibleTo(window), 10, "stale marking"
         )
@@ -181,5 +185,7 @@ async def test_stale_data_is_marked_and_the_window_fits_a_laptop(qtbot: QtBot) -
         health = link_health(session, c.loop_time())
         assert health.condition is LinkCondition.STALE and not health.link_lost
         assert not window.link_banner.isVisible()  # stale, not lost
+        await wait_until(lambda: not window.heading_plot.stale_label.isVisibleTo(window),
+                         STALL_S + 15, "fresh data again after the stall")  # fmt: skip
     finally:
         await _close(window)
