@@ -77,6 +77,20 @@ CONNECT_TIMEOUT_S = 10.0
 _LINK_ERRORS = (LinkError, SessionError, BleakError, TimeoutError, OSError, ProtocolError)
 
 
+async def _bounded(coro: Coroutine[Any, Any, Any], timeout_s: float, what: str) -> None:
+    """Run `coro` for at most `timeout_s`, then give up on it (cancelled, not awaited long).
+    The caller is never cancelled itself: a GATT call stuck inside the BLE stack cannot hold
+    up a disconnect or the studio's exit."""
+    task = asyncio.ensure_future(coro)
+    done, _ = await asyncio.wait({task}, timeout=timeout_s)
+    if not done:
+        log.warning("%s took longer than %g s: given up", what, timeout_s)
+        task.cancel()
+        await asyncio.wait({task}, timeout=0.5)
+    elif not task.cancelled() and task.exception() is not None:
+        log.warning("%s failed: %s", what, task.exception())
+
+
 class StudioController(QObject):
     """See module docstring. Create it on the GUI thread with the qasync loop running."""
 
@@ -343,7 +357,8 @@ class StudioController(QObject):
         if session is not None:
             self._busy_enter(Busy.DISCONNECTING)
             try:
-                await asyncio.wait_for(session.close(), DISCONNECT_TIMEOUT_S)
+                async with asyncio.timeout(DISCONNECT_TIMEOUT_S):
+                    await session.close()
             except TimeoutError:
                 log.warning(
                     "the unit did not answer the disconnect within %g s", DISCONNECT_TIMEOUT_S
@@ -619,10 +634,7 @@ class StudioController(QObject):
         if self._closed:
             return
         self._closed = True
-        try:
-            await asyncio.wait_for(self._close_all(), CLOSE_TIMEOUT_S)
-        except TimeoutError:
-            log.warning("closing took longer than %g s; leaving the rest", CLOSE_TIMEOUT_S)
+        await _bounded(self._close_all(), CLOSE_TIMEOUT_S, "closing")
         self.calibrator.close_soon()
 
     async def _close_all(self) -> None:
