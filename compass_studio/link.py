@@ -52,7 +52,7 @@ DEFAULT_SIM_SCENARIO = "static-flat"
 SIM_NVM_DIR_ENV = "COMPASS_STUDIO_EMULATOR_DIR"
 #: How long the emulator process may take to say it listens, and to stop after SIGTERM.
 SIM_PROCESS_START_TIMEOUT_S = 30.0
-SIM_PROCESS_STOP_TIMEOUT_S = 5.0
+SIM_PROCESS_STOP_TIMEOUT_S = 1.0  # serve stops in ~0.1 s; a stuck one is killed
 #: The emulator process rotates its latency side channel at this size (two segments kept), so
 #: it stays bounded (it grows about 9 MB an hour while streaming).
 SIDE_CHANNEL_MAX_BYTES = 1 << 20
@@ -155,13 +155,24 @@ class Link:
         *,
         packet_produced_s: Callable[[int], float | None] | None = None,
         emulated: Any = None,
+        exit_status: Callable[[], int | None] | None = None,
+        process_id: int | None = None,
     ) -> None:
         self.spec = spec
+        self._exit_status = exit_status
+        #: the process serving this link (the emulator's `serve`), where there is one
+        self.process_id = process_id
         self._scanner_kwargs = scanner_kwargs
         self._client_kwargs = client_kwargs
         self._packet_produced_s = packet_produced_s
         #: The emulated peripheral (sim only; tests inspect it). Never used by the studio itself.
         self.emulated = emulated
+
+    @property
+    def transport_exit_status(self) -> int | None:
+        """The exit status of the process behind this link once it died (the emulator's
+        `serve`); None while it runs or where there is no such process."""
+        return self._exit_status() if self._exit_status is not None else None
 
     @property
     def latency_measurable(self) -> bool:
@@ -480,7 +491,14 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 )
             moniker = f"tcp-client:{match['address']}"
             kwargs = bumble_backend_kwargs(moniker)
-            yield Link(spec, kwargs.scanner, kwargs.client, packet_produced_s=clock.produced_s)
+            yield Link(
+                spec,
+                kwargs.scanner,
+                kwargs.client,
+                packet_produced_s=clock.produced_s,
+                exit_status=lambda: process.returncode,
+                process_id=process.pid,
+            )
         finally:
             if moniker is not None:
                 with contextlib.suppress(Exception):

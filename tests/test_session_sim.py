@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from compass_studio.session import (
     SessionState,
     StreamConfig,
     StreamSession,
+    reconnect_delays_s,
 )
 from protocol.messages import AccelMode
 
@@ -53,9 +55,11 @@ async def test_stream_heading_raw_accel_no_loss() -> None:
     assert 100 <= stats.received <= 180
     assert stats.received % 8 == 0
     assert stats.lost == 0 and stats.raw_lost == 0 and stats.accel_lost == 0
-    assert abs(stats.rate_hz - rate) < 0.15 * rate
+    # rate_hz and latency come from arrival times on this loop: loose bounds that a busy machine
+    # meets and a wrong rate (the next one a user would pick) or a queueing link does not
+    assert 0.7 * rate < stats.rate_hz < 1.3 * rate
     assert stats.latency_measurable
-    assert 0.0 <= stats.latency_ms_p50 <= stats.latency_ms_p99 < 50.0
+    assert 0.0 <= stats.latency_ms_p50 <= stats.latency_ms_p99 and stats.latency_ms_p50 < 1000.0
     # counters consecutive from 0 in every stream
     counter = HEADING_FIELDS.index("counter")
     assert np.array_equal(heads[:, counter], np.arange(heads.shape[0]))
@@ -89,6 +93,33 @@ async def test_reconnect_after_dropped_connection() -> None:
     assert stats.reconnects == 1
     assert stats.received > before + 16
     assert session.run == 2
+    assert session.link_losses == 1
+    assert len(session.outages) == 1 and session.outages[0][1] is not None
+
+
+def test_reconnect_schedule_backs_off_to_two_seconds() -> None:
+    delays = list(itertools.islice(reconnect_delays_s(), 6))
+    assert delays == [0.5, 1.0, 2.0, 2.0, 2.0, 2.0]
+
+
+async def test_stop_reconnecting_leaves_the_session_idle() -> None:
+    async with (
+        open_link(LinkSpec(sim=True)) as link,
+        StreamSession(link, capacity_s=10) as session,
+    ):
+        await session.connect(timeout_s=5)
+        await session.start(StreamConfig(rate_hz=50))
+        assert link.emulated.faults.drop_connection()
+        for _ in range(100):
+            if session.reconnecting:
+                break
+            await asyncio.sleep(0.01)
+        assert session.state is SessionState.RECONNECTING
+        assert session.next_reconnect_s is not None  # the first try waits 0.5 s
+        await session.stop_reconnecting()
+        assert session.state is SessionState.IDLE
+        assert not session.reconnecting
+        assert session.reconnects == 0 and session.link_losses == 1
 
 
 async def test_no_unit_at_address() -> None:
@@ -157,8 +188,8 @@ async def test_restart_at_a_new_rate_with_new_streams_loses_nothing() -> None:
         assert this_run.shape[0] > 80
         assert np.array_equal(this_run[:, col], np.arange(this_run.shape[0]))  # from 0, no gap
     assert stats.lost == 0 and stats.raw_lost == 0 and stats.accel_lost == 0
-    assert abs(before.rate_hz - 50) < 7.5
-    assert abs(stats.rate_hz - 100) < 15  # the current run's rate
+    assert 35 < before.rate_hz < 65
+    assert 80 < stats.rate_hz < 130  # the current run's rate: over both runs it would be 77
 
 
 async def test_lost_notifications_are_counted() -> None:

@@ -1,43 +1,39 @@
 """Quality gates and the verdict: good / acceptable / poor / refused, with reasons and hints.
 
-Owns `Gates` (every threshold, with the values tuned on the emulator's ground truth) and
-`assess()`, which turns a fit, its coverage and the samples behind it into a `QualityReport`.
-Pure functions (the live calibrator runs them on its worker thread).
+Owns `Gates` (every threshold), `Prediction` and `assess()`, which turns a fit, its predicted
+heading error, its coverage and the samples behind it into a `QualityReport`. Pure functions
+(the live calibrator runs them on its worker thread).
 
-Order of judgement (coverage is judged BEFORE the fit is trusted, see `engine.calibrate`):
-1. refusals: too few samples, coverage gaps above `refuse_gaps_pct`, the fit failed, field
-   outside 10-90 uT, field more than 30 % from the World Magnetic Model (location given), dip
-   angle far from the model's inclination, soft-iron diagonal outside 0.2-5 or an off-diagonal
-   of 1 or more, saturation in more than 1 % of the samples;
-2. graded figures (gaps, variance, wobble, fit error, RMS residual, dip deviation) against
-   good and acceptable limits, each with an enter and an exit value (hysteresis): a fit is
-   GOOD when every figure is within its good enter limit, and stays GOOD until a figure passes
-   its good exit limit; likewise for ACCEPTABLE; otherwise POOR.
+Order of judgement:
+1. refusals, whatever the prediction says: too few distinct samples, a partial arc (the full
+   model's predicted field error above `refuse_field_uncertainty_ut` at 95 %: the data do not
+   pin the ellipsoid down), the fit failed, field outside 10-90 uT, field more than 30 % from
+   the World Magnetic Model (location given), dip angle far from the model's inclination (or,
+   without a location, varying between poses), soft-iron diagonal outside 0.2-5 or an
+   off-diagonal of 1 or more, saturation in more than 1 % of the samples, and, as a last safety
+   net only, coverage gaps above `refuse_gaps_pct` (95 %);
+2. the grade follows the predicted heading error (95 %, worst over the poses; heading_error.py):
+   GOOD at most 0.5 deg, ACCEPTABLE at most 1.5 deg, POOR above, each with an exit value
+   (hysteresis: a GOOD fit stays GOOD up to 0.6 deg, an ACCEPTABLE one up to 1.8 deg); the dip's
+   deviation from the model (or its spread without a location) is graded beside it.
+Coverage, variance, wobble, fit error and RMS residual are figures for the technician (their
+`Gates` limits colour them in the studio); they no longer grade the fit: on the emulator a
+45 s figure-eight with 27-39 % of MotionCal's regions empty calibrates to 0.03 uT.
 
-Tuned values (`DEFAULT_GATES`), measured on `simulate("figure-eight")`, 30 s at 50 Hz,
-quantised to 0.1 uT counts, replayed through the live calibrator every 0.25 s and compared with
-the board's true distortion (tests/test_calibration_tuning.py; `--slow` for all seeds):
-- coverage decides trust: with 0.35 uT noise (seeds 0-19, 1210 fits) every fit whose gaps were
-  at most 45 % was within 0.38 uT of the truth (field error over all directions), while fits
-  with gaps of 45-50 % were up to 3.2 uT off and beyond 50 % up to 1052 uT off (1 uT noise,
-  seeds 0-9: 0.66 uT / 3.2 uT / 2059 uT). Hence `refuse_gaps_pct` = 45.
-- gaps: GOOD below 15 % (leave above 20 %), MotionCal's values; ACCEPTABLE below 35 % (leave
-  above 40 %).
-- wobble (centroid bias) did not track the error at all once gaps were below 45 % (0.4-22 %
-  with errors under 0.4 uT; MotionCal's 4 % gate was missed by good fits, as the prior-art
-  notes say): GOOD below 5 % (6 %), ACCEPTABLE below 12 % (15 %).
-- variance and fit error: a correct 10-parameter fit shows variance ~0.7 % (fit error ~0.35 %)
-  at 0.35 uT noise and ~2.0 % (1.0 %) at 1 uT noise; GOOD below 2.5 % (3 %), ACCEPTABLE below
-  MotionCal's 4.5 % / 5 % (5 / 6 % for the fit error). A simpler model than asked for must stay
-  below 1 % variance (`lower_model_variance_pct`, see engine.py).
-- RMS residual: GOOD below 1.5 uT (ArduPilot's default 16 mGauss), ACCEPTABLE below 3 uT.
-- dip: deviation from the model's inclination GOOD below 3 deg, ACCEPTABLE below 6 deg, refused
-  beyond 15 deg (measured dip on the figure-eight: 73.6-74.4 deg against WMM 74.4 deg).
-  Without a location the dip's spread between poses is graded instead: GOOD below 5 deg,
-  ACCEPTABLE below 8 deg, refused beyond 20 deg (the figure-eight's own accelerations give a
-  spread of 2.5-3.9 deg with a correct calibration).
-Outcome with these gates: the worst ACCEPTED fit was 0.26 uT off (0.61 uT at 1 uT noise), the
-first acceptance came after 10-16 s of figure-eight, and every 30 s run ended accepted.
+Tuned on `simulate("figure-eight")` at 50 Hz, quantised to 0.1 uT, replayed through the live
+calibrator every 0.25 s and compared with the board's true distortion
+(tests/test_calibration_tuning.py; `--slow` for 20 seeds at 0.35 uT and 10 at 1 uT):
+- partial arc: fits whose full-model predicted field error was at most 1 uT were within
+  1.23 uT of the truth (field error over all directions), the ones above it up to 25 uT off;
+  no fit of fewer than `min_samples[ELLIPSOID]` distinct samples is trusted (nothing bounds the
+  soft iron a simpler model leaves);
+- outcome: the worst ACCEPTED fit was 0.49 uT off (0.37 uT at 1 uT noise), the first
+  acceptance came after 4.3-6.7 s of figure-eight (11-15 s at 1 uT), every run ended accepted,
+  and the true heading error was within the predicted one in 94 % of the accepted refits
+  (93 % at 1 uT);
+- the dip limits are unchanged: measured dip on the figure-eight 73.6-74.4 deg against WMM
+  74.4 deg; without a location the figure-eight's own accelerations give a spread of 2.5-3.9
+  deg with a correct calibration.
 """
 
 from __future__ import annotations
@@ -48,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from compass_studio.calibration.expected import ExpectedField
+from compass_studio.calibration.heading_error import HeadingPrediction
 from compass_studio.calibration.model import (
     CoverageReport,
     FitModel,
@@ -82,8 +79,13 @@ class Gates:
             FitModel.ELLIPSOID: 80,
         }
     )
-    refuse_gaps_pct: float = 45.0
-    lower_model_variance_pct: float = 1.0
+    #: the verdict: predicted heading error (95 %, worst over the poses), deg
+    heading_error_deg: Limit = Limit(0.5, 0.6, 1.5, 1.8)
+    #: partial arc: the full model's predicted field error (95 %, worst direction) above this
+    refuse_field_uncertainty_ut: float = 1.0
+    #: a safety net only (the prediction judges the fit): nearly no direction covered
+    refuse_gaps_pct: float = 95.0
+    #: guidance only (the studio grades these figures beside the verdict; they do not gate it)
     gaps_pct: Limit = Limit(15.0, 20.0, 35.0, 40.0)
     variance_pct: Limit = Limit(2.5, 3.0, 4.5, 5.0)
     wobble_pct: Limit = Limit(5.0, 6.0, 12.0, 15.0)
@@ -106,6 +108,17 @@ class Gates:
 
 
 DEFAULT_GATES = Gates()
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the engine predicted for one fit: its heading figures, the full model's field error
+    (the partial-arc check) and the inclination both assumed."""
+
+    heading: HeadingPrediction
+    full_model_field_error_ut: float
+    inclination_deg: float
+
 
 _COVERAGE_HINT = "rotate the unit slowly through every orientation (a figure-eight in the air)"
 _STEADY_HINT = (
@@ -143,9 +156,13 @@ def figures_for(
     samples: SampleSet,
     expected: ExpectedField | None,
     gates: Gates = DEFAULT_GATES,
+    *,
+    prediction: Prediction | None = None,
+    samples_fitted: int | None = None,
 ) -> QualityFigures:
     """Collect every figure the gates look at."""
     dip, dip_std = dip_figures(fit, samples, gates)
+    pred = prediction.heading if prediction is not None else None
     field_ut = fit.field_ut if fit else math.nan
     exp_ut = expected.intensity_ut if expected else None
     deviation = 100.0 * (field_ut - exp_ut) / exp_ut if (fit is not None and exp_ut) else None
@@ -170,6 +187,11 @@ def figures_for(
         soft_iron_offdiagonal_max=float(off.max()),
         saturated_fraction=samples.saturated_fraction,
         saturated_axes=samples.saturated_axes,
+        predicted_heading_error_deg=pred.worst_deg if pred else None,
+        predicted_heading_rms_deg=pred.rms_deg if pred else None,
+        predicted_field_error_ut=prediction.full_model_field_error_ut if prediction else None,
+        prediction_inclination_deg=prediction.inclination_deg if prediction else None,
+        samples_fitted=samples_fitted if samples_fitted is not None else len(samples),
     )
 
 
@@ -209,7 +231,25 @@ def refusals(
             Reason(
                 "coverage",
                 f"coverage too small: gaps {f.gaps_pct:.0f} % "
-                f"(at most {gates.refuse_gaps_pct:.0f} % before a fit is trusted)",
+                f"(at most {gates.refuse_gaps_pct:.0f} %)",
+                coverage.hint if coverage and coverage.hint else _COVERAGE_HINT,
+                refuses=True,
+            )
+        )
+    if (
+        f.predicted_field_error_ut is not None
+        and not f.predicted_field_error_ut <= gates.refuse_field_uncertainty_ut
+    ):
+        shown = (
+            "cannot be bounded"
+            if not math.isfinite(f.predicted_field_error_ut)
+            else f"could be {f.predicted_field_error_ut:.1f} uT off"
+        )
+        out.append(
+            Reason(
+                "partial_arc",
+                f"the samples do not pin the full model down yet: the field {shown} "
+                f"(at most {gates.refuse_field_uncertainty_ut:g} uT at 95 %)",
                 coverage.hint if coverage and coverage.hint else _COVERAGE_HINT,
                 refuses=True,
             )
@@ -299,26 +339,22 @@ def graded(
     previous: Verdict | None,
     gates: Gates = DEFAULT_GATES,
 ) -> tuple[Verdict, list[Reason]]:
-    """GOOD / ACCEPTABLE / POOR from the graded figures, with hysteresis on `previous`."""
-    cov_hint = coverage.hint if coverage and coverage.hint else _COVERAGE_HINT
+    """GOOD / ACCEPTABLE / POOR from the predicted heading error (and the dip), with hysteresis
+    on `previous`."""
     rows: list[tuple[str, float, Limit, str, str, str]] = [
-        ("gaps", figures.gaps_pct, gates.gaps_pct, "gaps", "%", cov_hint),
-        ("wobble", figures.wobble_pct, gates.wobble_pct, "wobble", "%", cov_hint),
-        ("variance", figures.variance_pct, gates.variance_pct, "variance", "%", _STEADY_HINT),
-        ("fit_error", figures.fit_error_pct, gates.fit_error_pct, "fit error", "%", _STEADY_HINT),
         (
-            "rms_residual",
-            figures.rms_residual_ut,
-            gates.rms_residual_ut,
-            "RMS residual",
-            " uT",
-            _STEADY_HINT,
-        ),
+            "heading_error",
+            _finite_or_inf(figures.predicted_heading_error_deg),
+            gates.heading_error_deg,
+            "predicted heading error",
+            " deg",
+            _heading_hint(figures, coverage, gates),
+        )
     ]
     dip_row = _dip_row(figures, gates)
     if dip_row is not None:
         rows.append(dip_row)
-    values = [(r[1] if math.isfinite(r[1]) else math.inf) for r in rows]
+    values = [r[1] for r in rows]
 
     def within(attr: str) -> bool:
         return all(v <= getattr(r[2], attr) for v, r in zip(values, rows, strict=True))
@@ -336,9 +372,24 @@ def graded(
     for v, (code, _, limit, label, unit, hint) in zip(values, rows, strict=True):
         bound = getattr(limit, limit_attr)
         if v > bound:
-            shown = "not measurable" if math.isinf(v) else f"{v:.1f}{unit}"
+            shown = "not predictable" if math.isinf(v) else f"{v:.2f}{unit}"
             reasons.append(Reason(code, f"{label} {shown} (limit {bound:g}{unit})", hint))
     return verdict, reasons
+
+
+def _finite_or_inf(value: float | None) -> float:
+    return value if value is not None and math.isfinite(value) else math.inf
+
+
+def _heading_hint(figures: QualityFigures, coverage: CoverageReport | None, gates: Gates) -> str:
+    """What lowers the predicted error: a steadier field, the missing orientations, or time."""
+    if math.isfinite(figures.rms_residual_ut) and (
+        figures.rms_residual_ut > gates.rms_residual_ut.good_enter
+    ):
+        return _STEADY_HINT
+    if coverage is not None and coverage.hint:
+        return coverage.hint
+    return "keep rotating the unit slowly through every orientation: more samples, less error"
 
 
 def assess(
@@ -350,9 +401,19 @@ def assess(
     previous: Verdict | None = None,
     gates: Gates = DEFAULT_GATES,
     extra_reasons: tuple[Reason, ...] = (),
+    prediction: Prediction | None = None,
+    samples_fitted: int | None = None,
 ) -> QualityReport:
     """The verdict on `fit` (None: the fit failed, see `extra_reasons`)."""
-    figures = figures_for(fit, coverage, samples, expected, gates)
+    figures = figures_for(
+        fit,
+        coverage,
+        samples,
+        expected,
+        gates,
+        prediction=prediction,
+        samples_fitted=samples_fitted,
+    )
     model = fit.model if fit else FitModel.HARD_IRON
     hard = list(extra_reasons) + refusals(figures, coverage, gates, model)
     if fit is None or any(r.refuses for r in hard):

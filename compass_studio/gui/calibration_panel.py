@@ -11,19 +11,21 @@ from __future__ import annotations
 
 import html
 import math
+import time
 from dataclasses import dataclass
 
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QBrush, QColor
 from PySide6.QtWidgets import (
-    QGridLayout,
-    QGroupBox,
     QHBoxLayout,
     QHeaderView,
     QLabel,
     QPushButton,
+    QScrollArea,
+    QSizePolicy,
     QTableWidget,
     QTableWidgetItem,
+    QTabWidget,
     QVBoxLayout,
     QWidget,
 )
@@ -44,6 +46,11 @@ MODEL_NAMES = {
     FitModel.DIAGONAL: "7 parameters (V, diagonal W⁻¹, B)",
     FitModel.ELLIPSOID: "10 parameters (V, symmetric W⁻¹, B)",
 }
+#: figure table and verdict updates per second at most (refits come faster at high rates)
+REDRAW_HZ = 2.0
+#: the figure table grows with its rows up to this height, then scrolls
+TABLE_MAX_HEIGHT_PX = 260
+
 STEP_NAMES = {
     "encode": "encode",
     "mtu": "check MTU",
@@ -179,10 +186,14 @@ class CalibrationPanel(QWidget):
     sig_write_requested = Signal()
     sig_export_requested = Signal()
     sig_reset_requested = Signal()
+    sig_resolve_requested = Signal(bool)  # True: write again and commit; False: discard
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self._sequence = -1
+        self._shown_rows: list[FigureRow] = []
+        self._verdict_key = ""
+        self._next_refresh_s = 0.0
         self.howto = QLabel(
             "1. Start a stream with raw axes. 2. Turn the unit slowly through every orientation "
             "until the map is green and the verdict GOOD. 3. Write to unit: it is written, read "
@@ -206,7 +217,7 @@ class CalibrationPanel(QWidget):
         header.setSectionResizeMode(2, QHeaderView.ResizeMode.Stretch)
         self.table.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.table.setWordWrap(True)
-        self.table.setMinimumHeight(120)
+        self.table.setMinimumHeight(90)
         self.reasons = QLabel("")
         self.reasons.setWordWrap(True)
         self.reasons.setTextFormat(Qt.TextFormat.RichText)
@@ -226,29 +237,64 @@ class CalibrationPanel(QWidget):
         self.steps = QLabel("")
         self.steps.setWordWrap(True)
         self.steps.setTextFormat(Qt.TextFormat.RichText)
+        self.steps.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.unresolved = QLabel("")
+        self.unresolved.setWordWrap(True)
+        self.unresolved.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.unresolved.setStyleSheet("color: #9a6700; font-weight: 600;")
+        self.commit_button = QPushButton("Write again and commit")
+        self.discard_button = QPushButton("Discard")
+        self.commit_button.clicked.connect(lambda: self.sig_resolve_requested.emit(True))
+        self.discard_button.clicked.connect(lambda: self.sig_resolve_requested.emit(False))
+        self.unresolved_box = QWidget()
+        unresolved_layout = QVBoxLayout(self.unresolved_box)
+        unresolved_layout.setContentsMargins(0, 0, 0, 0)
+        unresolved_layout.addWidget(self.unresolved)
+        resolve_buttons = QHBoxLayout()
+        resolve_buttons.addWidget(self.commit_button)
+        resolve_buttons.addWidget(self.discard_button)
+        unresolved_layout.addLayout(resolve_buttons)
+        self.unresolved_box.setVisible(False)
         buttons = QHBoxLayout()
         buttons.addWidget(self.write_button)
         buttons.addWidget(self.export_button)
         buttons.addWidget(self.reset_button)
-        model_box = QGroupBox("Model")
-        QVBoxLayout(model_box).addWidget(self.model)
-        layout = QGridLayout(self)
+        # The verdict, the buttons and the write-back steps come first so they are visible
+        # without scrolling on a 1366x768 screen; the figures, reasons and model are tabs.
+        self.details = QTabWidget()
+        self.details.addTab(self.table, "Figures")
+        why = QScrollArea()
+        why_page = QWidget()
+        why_layout = QVBoxLayout(why_page)
+        why_layout.addWidget(self.reasons)
+        why_layout.addWidget(self.howto)
+        why_layout.addStretch(1)
+        why.setWidget(why_page)
+        why.setWidgetResizable(True)
+        self.details.addTab(why, "Why")
+        model_page = QScrollArea()
+        model_page.setWidget(self.model)
+        model_page.setWidgetResizable(True)
+        self.details.addTab(model_page, "Model")
+        layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
-        for row, item in enumerate(
-            (self.howto, self.verdict, self.ready, self.table, self.reasons, model_box)
-        ):
-            layout.addWidget(item, row, 0)
-        layout.addLayout(buttons, 6, 0)
-        layout.addWidget(self.steps, 7, 0)
-        layout.setRowStretch(8, 1)
+        layout.addWidget(self.verdict)
+        layout.addWidget(self.ready)
+        layout.addLayout(buttons)
+        layout.addWidget(self.steps)
+        layout.addWidget(self.unresolved_box)
+        layout.addWidget(self.details, 1)
         self.write_button.setEnabled(False)
 
     def _fit_table_height(self) -> None:
         height = self.table.horizontalHeader().height() + 2 * self.table.frameWidth()
         height += sum(self.table.rowHeight(r) for r in range(self.table.rowCount()))
-        self.table.setFixedHeight(max(120, height + 2))
+        self.table.setMinimumHeight(min(max(90, height + 2), TABLE_MAX_HEIGHT_PX))
 
     def _set_verdict_style(self, key: str) -> None:
+        if key == self._verdict_key:  # a style sheet change re-polishes the widget: not per refit
+            return
+        self._verdict_key = key
         colour = theme.VERDICT_COLOURS.get(key, theme.VERDICT_COLOURS["none"])
         self.verdict.setStyleSheet(
             f"background: {colour}; color: white; font-size: 15pt; font-weight: 700;"
@@ -259,9 +305,11 @@ class CalibrationPanel(QWidget):
         accepted = snapshot.accepted if snapshot else None
         self.write_button.setEnabled(bool(can_write and accepted is not None))
         sequence = snapshot.sequence if snapshot else 0
-        if sequence == self._sequence:
+        now_s = time.monotonic()
+        if sequence == self._sequence or (snapshot is not None and now_s < self._next_refresh_s):
             return
         self._sequence = sequence
+        self._next_refresh_s = now_s + 1.0 / REDRAW_HZ
         if snapshot is None:
             self.show_report(None, None)
             return
@@ -274,6 +322,7 @@ class CalibrationPanel(QWidget):
             self.verdict.setText("COLLECTING SAMPLES")
             self._set_verdict_style("none")
             self.table.setRowCount(0)
+            self._shown_rows = []
             self.reasons.setText(
                 "Start a stream with raw axes and move the unit in a slow figure-eight."
             )
@@ -284,16 +333,9 @@ class CalibrationPanel(QWidget):
         self.verdict.setText(f"{key.upper()}  (refit #{sequence})")
         self._set_verdict_style(key)
         rows = figure_rows(report)
-        self.table.setRowCount(len(rows))
-        for r, row in enumerate(rows):
-            for c, text in enumerate((row.name, row.value, row.gate)):
-                item = QTableWidgetItem(text)
-                if c == 1 and row.grade:
-                    item.setForeground(pg_colour(theme.VERDICT_COLOURS[row.grade]))
-                    item.setToolTip(row.grade)
-                self.table.setItem(r, c, item)
-        self.table.resizeRowsToContents()
-        self._fit_table_height()
+        if rows != self._shown_rows:
+            self._shown_rows = rows
+            self._fill_table(rows)
         if report.reasons:
             items = []
             for reason in report.reasons:
@@ -311,6 +353,32 @@ class CalibrationPanel(QWidget):
             )
         else:
             self.ready.setText("Nothing to write yet: only good or acceptable fits are written.")
+
+    def _fill_table(self, rows: list[FigureRow]) -> None:
+        """Change only the cells whose text or grade changed; resize only for new rows."""
+        new_count = len(rows) != self.table.rowCount()
+        self.table.setRowCount(len(rows))
+        for r, row in enumerate(rows):
+            for c, text in enumerate((row.name, row.value, row.gate)):
+                item = self.table.item(r, c)
+                if item is None:
+                    item = QTableWidgetItem(text)
+                    self.table.setItem(r, c, item)
+                elif item.text() != text:
+                    item.setText(text)
+                if c == 1 and item.toolTip() != row.grade:
+                    colour = theme.VERDICT_COLOURS.get(row.grade, theme.VERDICT_COLOURS["none"])
+                    item.setForeground(pg_colour(colour))
+                    item.setToolTip(row.grade)
+        if new_count:
+            self.table.resizeRowsToContents()
+            self._fit_table_height()
+
+    def show_unresolved(self, text: str) -> None:
+        """An interrupted write-back: what the unit runs now and the Commit/Discard choice
+        ('' hides it)."""
+        self.unresolved.setText(text)
+        self.unresolved_box.setVisible(bool(text))
 
     def show_writeback(self, report: WriteBackReport | None, *, running: bool = False) -> None:
         if running:

@@ -16,6 +16,7 @@ interference inspection runs on the loop's default executor. Answers come back a
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import functools
 import logging
@@ -35,6 +36,7 @@ from compass_studio.calibration import (
     QualityReport,
     WriteBackReport,
     calfile,
+    discard_calibration,
     inspect_interference,
     records,
     write_calibration,
@@ -62,7 +64,13 @@ SESSION_CAPACITY_S = 60.0
 #: window of the live interference inspection (s) and how often it reruns (s)
 INTERFERENCE_WINDOW_S = 20.0
 INTERFERENCE_PERIOD_S = 1.0
-STATUS_PERIOD_S = 2.0
+STATUS_PERIOD_S = 1.0
+#: a status read that takes longer counts as failed (the link is then checked)
+STATUS_READ_TIMEOUT_S = 3.0
+#: disconnecting (stop the stream, drop the connection) gives up after this long
+DISCONNECT_TIMEOUT_S = 1.5
+#: closing the studio (disconnect, close the link and the emulator process) takes at most
+CLOSE_TIMEOUT_S = 2.5
 SCAN_TIMEOUT_S = 2.0
 CONNECT_TIMEOUT_S = 10.0
 
@@ -77,6 +85,7 @@ class StudioController(QObject):
     sig_message = Signal(str, str)  # (level "info" | "error", text)
     sig_unit_status = Signal(object)  # protocol Status, after every status read
     sig_writeback_done = Signal(object)  # WriteBackReport
+    sig_writeback_unresolved = Signal(object)  # Status | None, after a reconnect
     sig_calibration_reset = Signal()  # samples and fits forgotten (views clear)
     sig_site_changed = Signal(object)  # ExpectedField | None
 
@@ -100,11 +109,16 @@ class StudioController(QObject):
         self.feed = RawFeed()
         self.interference: InterferenceReport | None = None
         self.last_writeback: WriteBackReport | None = None
+        #: the report whose write-back the link cut short (offered again after a reconnect)
+        self.interrupted_writeback: QualityReport | None = None
+        self._offered_writeback = False
         #: the operations running now (a count each: concurrent commands never clear each other)
         self.busy_ops = BusyTracker()
         self._interference_task: asyncio.Future[InterferenceReport] | None = None
         self._interference_due_s = 0.0
         self._status_task: asyncio.Task[None] | None = None
+        #: how long each periodic status read took (s), for the soak's figures
+        self.status_read_s: collections.deque[float] = collections.deque(maxlen=3600)
         self._tasks: set[asyncio.Task[Any]] = set()
         self._closed = False
         site = options.site()
@@ -134,6 +148,15 @@ class StudioController(QObject):
     def busy(self) -> Busy:
         """The most important operation running (Busy.NONE when idle)."""
         return self.busy_ops.current
+
+    def loop_time(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    async def stop_reconnecting(self) -> None:
+        if self.session is not None:
+            await self.session.stop_reconnecting()
+            self._error("reconnecting stopped: connect again from the Unit panel")
+        self.sig_state_changed.emit(self.state_text())
 
     def state_text(self) -> str:
         if self.busy is not Busy.NONE:
@@ -208,6 +231,42 @@ class StudioController(QObject):
         self.sig_state_changed.emit(self.state_text())
         return link
 
+    async def _relink(self, link: Link) -> Link:
+        """The session's reconnect asks for a usable link: if the emulator process behind it
+        died, say so and start a new one (the session then finds the unit on it)."""
+        if link is not self.link:
+            return self.link or link
+        status = link.transport_exit_status
+        if status is None:
+            return link
+        self._error(
+            f"the emulated unit's process stopped (exit status {status}): starting a new one"
+        )
+        async with self._link_lock:
+            stack, self._link_stack, self.link = self._link_stack, None, None
+            if stack is not None:
+                with contextlib.suppress(Exception):
+                    await stack.aclose()
+            spec = self.options.link_spec(self.scenario)
+            new_stack = contextlib.AsyncExitStack()
+            try:
+                new_link = await new_stack.enter_async_context(open_link(spec))
+            except BaseException:
+                await new_stack.aclose()
+                raise
+            self._link_stack, self.link, self._link_spec = new_stack, new_link, spec
+        self._info("a new emulated unit process is running: reconnecting")
+        return new_link
+
+    def _check_transport(self) -> None:
+        """A dead emulator process sends no disconnect event: tell the session."""
+        link, session = self.link, self.session
+        if link is None or session is None:
+            return
+        status = link.transport_exit_status
+        if status is not None:
+            session.declare_link_lost(f"the emulated unit's process exited with status {status}")
+
     async def _close_link(self) -> None:
         async with self._link_lock:
             await self._close_link_unlocked()
@@ -256,7 +315,7 @@ class StudioController(QObject):
         try:
             link = await self.ensure_link()
             await self.disconnect_unit()
-            session = StreamSession(link, capacity_s=SESSION_CAPACITY_S)
+            session = StreamSession(link, capacity_s=SESSION_CAPACITY_S, relink=self._relink)
             try:
                 unit = await session.connect(address, timeout_s=CONNECT_TIMEOUT_S)
             except BaseException:
@@ -280,7 +339,15 @@ class StudioController(QObject):
             self._status_task = None
         session, self.session = self.session, None
         if session is not None:
-            await session.close()
+            self._busy_enter(Busy.DISCONNECTING)
+            try:
+                await asyncio.wait_for(session.close(), DISCONNECT_TIMEOUT_S)
+            except TimeoutError:
+                log.warning(
+                    "the unit did not answer the disconnect within %g s", DISCONNECT_TIMEOUT_S
+                )
+            finally:
+                self._busy_leave(Busy.DISCONNECTING)
             self._info("disconnected")
         self.unit_status = None
         self.unit_calibration = None
@@ -311,15 +378,21 @@ class StudioController(QObject):
     async def _poll_status(self) -> None:
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
+            self._check_transport()
             if self.busy_ops.is_running(Busy.WRITING) or self.session is None:
                 continue
             if self.session.state not in (SessionState.CONNECTED, SessionState.STREAMING):
                 self.sig_state_changed.emit(self.state_text())
                 continue
+            start_s = time.perf_counter()
             try:
-                await self.read_status()
+                await asyncio.wait_for(self.read_status(), STATUS_READ_TIMEOUT_S)
             except _LINK_ERRORS as exc:
                 log.debug("status read failed: %s", exc)
+            else:
+                self.status_read_s.append(time.perf_counter() - start_s)
+                if self.interrupted_writeback is not None:
+                    await self._offer_interrupted_writeback()
             self.sig_state_changed.emit(self.state_text())
 
     async def start(self, config: StreamConfig) -> None:
@@ -364,9 +437,13 @@ class StudioController(QObject):
                 "hints in the calibration panel)"
             )
             return None
-        if self.session is None or not self.connected:
+        return await self._write_back(report)
+
+    async def _write_back(self, report: QualityReport) -> WriteBackReport | None:
+        if self.session is None or not self.connected or report.fit is None:
             self._error("connect to a unit first: the calibration is written over BLE")
             return None
+        self.interrupted_writeback = None
         self._busy_enter(Busy.WRITING)
         try:
             wb = await write_calibration(self.session.client, report.fit.to_protocol)
@@ -383,12 +460,47 @@ class StudioController(QObject):
             self._error(
                 f"write-back failed at step {failed.name if failed else '?'}: "
                 f"{failed.message if failed else wb.summary()}"
+                + (
+                    "; the unit drops an uncommitted calibration when the link drops: "
+                    "on reconnect you can write it again or discard it"
+                    if wb.link_lost
+                    else ""
+                )
             )
+            if wb.link_lost:
+                self.interrupted_writeback = report
         with contextlib.suppress(*_LINK_ERRORS):
             await self.read_status()
             await self.read_unit_calibration()
         await self._store_record(report, written=wb.ok)
         return wb
+
+    async def _offer_interrupted_writeback(self) -> None:
+        """After a reconnect: read what the unit runs now and offer Commit or Discard."""
+        if self.interrupted_writeback is None or self._offered_writeback:
+            return
+        self._offered_writeback = True
+        status = await self.read_status()
+        await self.read_unit_calibration()
+        self.sig_writeback_unresolved.emit(status)
+
+    async def resolve_interrupted_writeback(self, *, commit: bool) -> None:
+        """Commit: write the interrupted calibration again (write, read back, compare,
+        commit). Discard: tell the unit to drop anything uncommitted and forget it."""
+        report, self.interrupted_writeback = self.interrupted_writeback, None
+        self._offered_writeback = False
+        if report is None or self.session is None or not self.connected:
+            return
+        if commit:
+            await self._write_back(report)
+            return
+        step = await discard_calibration(self.session.client)
+        await self.read_status()
+        await self.read_unit_calibration()
+        if step.ok:
+            self._info("interrupted write-back discarded: the unit runs its stored calibration")
+        else:
+            self._error(f"discard failed: {step.message}")
 
     async def _store_record(self, report: QualityReport, *, written: bool) -> None:
         status = self.unit_status
@@ -501,9 +613,17 @@ class StudioController(QObject):
     # ------------------------------------------------------------------ shutdown
 
     async def close(self) -> None:
+        """Stop everything within CLOSE_TIMEOUT_S, whatever state the link is in."""
         if self._closed:
             return
         self._closed = True
+        try:
+            await asyncio.wait_for(self._close_all(), CLOSE_TIMEOUT_S)
+        except TimeoutError:
+            log.warning("closing took longer than %g s; leaving the rest", CLOSE_TIMEOUT_S)
+        self.calibrator.close_soon()
+
+    async def _close_all(self) -> None:
         for task in list(self._tasks):
             task.cancel()
         for task in list(self._tasks):
@@ -514,4 +634,3 @@ class StudioController(QObject):
         if self._interference_task is not None:
             with contextlib.suppress(Exception):
                 await self._interference_task
-        await asyncio.get_running_loop().run_in_executor(None, self.calibrator.close)

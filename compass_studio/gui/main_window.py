@@ -14,13 +14,13 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from PySide6.QtCore import Qt, QTimer, Signal
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QCloseEvent
 from PySide6.QtWidgets import (
     QFileDialog,
     QGroupBox,
-    QLabel,
     QMainWindow,
+    QMessageBox,
     QScrollArea,
     QSplitter,
     QTabWidget,
@@ -34,25 +34,32 @@ from compass_studio.gui.calibration_panel import CalibrationPanel
 from compass_studio.gui.controller import Busy, StudioController
 from compass_studio.gui.coverage_map import CoverageMap
 from compass_studio.gui.device_panel import DevicePanel
+from compass_studio.gui.display_clock import DisplayClock
 from compass_studio.gui.ellipsoid_view import EllipsoidView
 from compass_studio.gui.gl_support import gl_unavailable_reason
 from compass_studio.gui.heading_plot import HeadingPlot
 from compass_studio.gui.interference_panel import InterferencePanel
+from compass_studio.gui.link_banner import LinkBanner
+from compass_studio.gui.menus import install_menus
+from compass_studio.gui.message_bar import MessageBar
 from compass_studio.gui.options import GuiOptions, gui_sim_scenarios
 from compass_studio.gui.raw_plot import RawAxesPlot
 from compass_studio.gui.site_panel import SitePanel
 from compass_studio.gui.status_bar import StudioStatusBar
 from compass_studio.gui.stream_controls import StreamControls
+from compass_studio.link_health import LinkCondition, link_health
 from compass_studio.session import StreamConfig
-from protocol import Status
+from protocol import Status, StatusFlags
 
 if TYPE_CHECKING:
     from compass_studio.gui.ellipsoid3d_view import Ellipsoid3DView
 
 log = logging.getLogger(__name__)
 
+#: minimum widths of the side columns: with the centre they fit a 1366 px wide laptop screen
+LEFT_COLUMN_PX = 310
+RIGHT_COLUMN_PX = 430
 TAB_RAW, TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_3D = 0, 1, 2, 3
-INFO_MESSAGE_S = 8.0
 
 
 def _scroll(widget: QWidget, width: int) -> QScrollArea:
@@ -88,9 +95,6 @@ class MainWindow(QMainWindow):
         left_layout.addWidget(self.site_panel)
         left_layout.addStretch(1)
 
-        self.message = QLabel("")
-        self.message.setWordWrap(True)
-        self.message.setVisible(False)
         self.heading_plot = HeadingPlot()
         self.raw_plot = RawAxesPlot()
         self.ellipsoid_view = EllipsoidView()
@@ -125,6 +129,10 @@ class MainWindow(QMainWindow):
         centre = QWidget()
         centre_layout = QVBoxLayout(centre)
         centre_layout.setContentsMargins(0, 0, 0, 0)
+        self.status_bar = StudioStatusBar()
+        self.message = MessageBar(self.status_bar)
+        self.link_banner = LinkBanner()
+        centre_layout.addWidget(self.link_banner)
         centre_layout.addWidget(self.message)
         centre_layout.addWidget(centre_split, 1)
 
@@ -140,25 +148,24 @@ class MainWindow(QMainWindow):
         right_layout.addWidget(calibration_box, 1)
 
         split = QSplitter(Qt.Orientation.Horizontal)
-        split.addWidget(_scroll(left, 300))
+        split.addWidget(_scroll(left, LEFT_COLUMN_PX))
         split.addWidget(centre)
-        split.addWidget(_scroll(right, 440))
+        split.addWidget(_scroll(right, RIGHT_COLUMN_PX))
         split.setStretchFactor(0, 0)
         split.setStretchFactor(1, 1)
         split.setStretchFactor(2, 0)
+        # side columns at their minimum, the live views take the rest
+        split.setSizes([LEFT_COLUMN_PX, 10 * (LEFT_COLUMN_PX + RIGHT_COLUMN_PX), RIGHT_COLUMN_PX])
         self.setCentralWidget(split)
-        self.status_bar = StudioStatusBar()
         self.setStatusBar(self.status_bar)
 
         self._wire()
-        self._message_timer = QTimer(self)
-        self._message_timer.setSingleShot(True)
-        self._message_timer.timeout.connect(lambda: self.message.setVisible(False))
-        self.timer = QTimer(self)
-        self.timer.setInterval(int(1000 / theme.DISPLAY_FPS))
-        self.timer.timeout.connect(self._on_tick)
+        self.menu_actions = install_menus(self)
+        self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()
         self.ticks = 0
+        self.disconnect_question: QMessageBox | None = None
+        self._shown_condition: LinkCondition | None = None
 
     # ------------------------------------------------------------------ wiring
 
@@ -167,7 +174,7 @@ class MainWindow(QMainWindow):
         d = self.device_panel
         d.sig_scan_requested.connect(lambda: c.spawn(c.scan(), "scan"))
         d.sig_connect_requested.connect(lambda a: c.spawn(c.connect_unit(a), "connect"))
-        d.sig_disconnect_requested.connect(lambda: c.spawn(c.disconnect_unit(), "disconnect"))
+        d.sig_disconnect_requested.connect(self._on_disconnect_requested)
         d.sig_scenario_changed.connect(lambda s: c.spawn(c.set_scenario(s), "change motion"))
         s = self.stream_controls
         s.sig_start_requested.connect(self._on_start_requested)
@@ -177,11 +184,16 @@ class MainWindow(QMainWindow):
         p.sig_write_requested.connect(self._on_write_requested)
         p.sig_export_requested.connect(self._on_export_requested)
         p.sig_reset_requested.connect(c.reset_calibration)
+        self.link_banner.sig_stop_trying.connect(
+            lambda: c.spawn(c.stop_reconnecting(), "stop reconnecting")
+        )
         c.sig_units_found.connect(d.show_units)
         c.sig_state_changed.connect(self._on_state_changed)
         c.sig_message.connect(self._on_message)
         c.sig_unit_status.connect(self._on_unit_status)
         c.sig_writeback_done.connect(self._on_writeback_done)
+        c.sig_writeback_unresolved.connect(self._on_writeback_unresolved)
+        p.sig_resolve_requested.connect(self._on_resolve_requested)
         c.sig_calibration_reset.connect(self._on_calibration_reset)
         c.sig_site_changed.connect(self.site_panel.show_expected)
 
@@ -202,17 +214,7 @@ class MainWindow(QMainWindow):
         self.status_bar.refresh(c)
 
     def _on_message(self, level: str, text: str) -> None:
-        colour = "#cf222e" if level == "error" else "#0969da"
-        background = "#ffebe9" if level == "error" else "#ddf4ff"
-        self.message.setText(("⚠ " if level == "error" else "") + text)
-        self.message.setStyleSheet(
-            f"color: {colour}; background: {background}; padding: 6px; font-weight: 600;"
-        )
-        self.message.setVisible(True)
-        if level == "error":
-            self._message_timer.stop()
-        else:
-            self._message_timer.start(int(INFO_MESSAGE_S * 1000))
+        self.message.show_message(level, text)
 
     def _on_unit_status(self, status: Status) -> None:
         c = self.controller
@@ -220,6 +222,9 @@ class MainWindow(QMainWindow):
         self.device_panel.show_status(name, status)
 
     def _on_start_requested(self, config: StreamConfig) -> None:
+        # the Start button is disabled while the unit is configured: keep the focus off the
+        # edit fields Qt would otherwise move it to
+        self.tabs.setFocus()
         # No redraws while the unit is configured (stop, rate, start: a few write round trips),
         # so the restart is quick; every stream of the new run starts at counter 0 (session).
         self.timer.stop()
@@ -232,6 +237,53 @@ class MainWindow(QMainWindow):
 
     def _on_writeback_done(self, report: WriteBackReport) -> None:
         self.calibration_panel.show_writeback(report)
+        self.calibration_panel.show_unresolved("")
+
+    def _on_writeback_unresolved(self, status: Status | None) -> None:
+        running = "unknown (the status read failed)"
+        if status is not None:
+            pending = bool(status.flags & StatusFlags.CALIBRATION_UNCOMMITTED)
+            running = f"{status.calibration_state.name.lower().replace('_', ' ')}" + (
+                ", with an uncommitted calibration" if pending else ", nothing uncommitted"
+            )
+        self.calibration_panel.show_unresolved(
+            "The last write-back was cut short by the link. The unit now runs: "
+            f"{running}. Write the calibration again and commit it, or discard it?"
+        )
+
+    def _on_resolve_requested(self, commit: bool) -> None:
+        self.calibration_panel.show_unresolved("")
+        c = self.controller
+        if commit:
+            self.calibration_panel.show_writeback(None, running=True)
+        c.spawn(c.resolve_interrupted_writeback(commit=commit), "resolve the write-back")
+
+    def _on_disconnect_answered(self, result: int) -> None:
+        if result == QMessageBox.StandardButton.Yes:
+            self.controller.spawn(self.controller.disconnect_unit(), "disconnect")
+
+    def _on_disconnect_requested(self) -> None:
+        c = self.controller
+        if not c.busy_ops.is_running(Busy.WRITING):
+            c.spawn(c.disconnect_unit(), "disconnect")
+            return
+        box = QMessageBox(
+            QMessageBox.Icon.Warning,
+            "Write-back in progress",
+            "A calibration is being written to the unit. Disconnecting now leaves the write "
+            "unfinished (the unit then drops the uncommitted calibration). Disconnect anyway?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+            self,
+        )
+        box.setDefaultButton(QMessageBox.StandardButton.No)
+        box.finished.connect(
+            lambda result: (
+                result == QMessageBox.StandardButton.Yes
+                and c.spawn(c.disconnect_unit(), "disconnect")
+            )
+        )
+        self.disconnect_question = box
+        box.open()  # not exec(): the loop (BLE, the write itself) keeps running
 
     def _on_export_requested(self) -> None:
         path, _ = QFileDialog.getSaveFileName(
@@ -262,8 +314,14 @@ class MainWindow(QMainWindow):
         try:
             c.pump()
             session = c.session
+            health = link_health(session, c.loop_time())
+            if health.condition is not self._shown_condition:  # e.g. streaming -> reconnecting
+                self._shown_condition = health.condition
+                self._on_state_changed("")
+            self.link_banner.show_health(health)
+            self.heading_plot.show_health(health)
             snapshot = c.calibrator.snapshot
-            self.heading_plot.refresh(session)
+            self.heading_plot.refresh(session, health.data_age_s)
             tab = self.tabs.currentIndex()
             if tab == TAB_RAW:
                 self.raw_plot.refresh(session)

@@ -1,0 +1,360 @@
+"""The `calibrate` job: the calibration engine on a live raw stream or on a recording.
+
+Owns `CalibrateOptions`, `CalibrateSummary`, `CalibrateIncomplete` and `run_calibrate`: collect
+raw samples (a `StreamSession` with the raw stream on, or a raw recording read a chunk at a time,
+`recording.RawRecordingReader`), feed them to the engine's `LiveCalibrator` in stream-time order,
+take the final report, optionally write the calibration to the unit (write, read back, compare,
+commit: `calibration.writeback`), export it (`calibration.calfile`) and store the record
+(`calibration.records`), then return every figure; `summary_json()` is the `--json` object.
+The live part runs on the CLI's one asyncio loop; refits run on the calibrator's worker thread.
+
+Outcomes: the summary when everything asked was done (whatever the verdict);
+`CalibrateIncomplete` (exit 1, carrying the summary) when `--write` was asked but nothing was
+written, the calibration file could not be written, or the record could not be stored (the
+calibration file is written before the record is stored, so a dead store loses nothing else);
+`JobFailed` when the unit could not be reached; `BadInput` for bad input.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from compass_studio.calibration import ExpectedField, QualityReport, expected_field
+from compass_studio.calibration.live import LiveCalibrator
+from compass_studio.jobs.common import check_output, run_ble, same_file
+from compass_studio.jobs.errors import BadInput, JobFailed
+from compass_studio.link import LinkSpec
+from compass_studio.recording import DEFAULT_CHUNK_ROWS, RawRecordingReader, RecordingError
+from protocol.scales import (
+    ACCEL_MPS2_PER_COUNT,
+    MAG_SATURATION_UT,
+    MAG_UT_PER_COUNT,
+)
+
+__all__ = [
+    "CalibrateIncomplete",
+    "CalibrateOptions",
+    "CalibrateSummary",
+    "run_calibrate",
+    "summary_json",
+]
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+FEED_CHUNK_S = 0.25
+DEFAULT_SIM_SCENARIO = "figure-eight"
+#: The live stream's rates (the unit's)
+RATE_MIN_HZ, RATE_MAX_HZ = 1, 200
+
+
+@dataclass(frozen=True)
+class CalibrateOptions:
+    """`link` for a live calibration, or `input` (a raw recording)."""
+
+    link: LinkSpec | None = None
+    input: Path | None = None
+    address: str | None = None
+    rate_hz: int = 50
+    duration_s: float = 30.0
+    timeout_s: float = 10.0
+    location: tuple[float, float] | None = None  # (lat, lon) deg
+    write: bool = False
+    out: Path | None = None
+    records_url: str | None = None  # None: COMPASS_STUDIO_RECORDS_URL, else local SQLite
+    chunk_rows: int = DEFAULT_CHUNK_ROWS
+
+
+@dataclass(frozen=True)
+class CalibrateSummary:
+    report: QualityReport
+    source: str
+    samples: int = 0
+    serial: int | None = None
+    firmware: str | None = None
+    write_asked: bool = False
+    written: bool = False
+    write_steps: tuple[tuple[str, bool, str], ...] = ()
+    record_id: int | None = None
+    exported: Path | None = None
+    #: one line per thing asked that was not done (empty when all was done)
+    failures: tuple[str, ...] = field(default_factory=tuple)
+
+
+class CalibrateIncomplete(JobFailed):
+    """Not everything asked was done (see `summary.failures`); the summary is still valid."""
+
+    def __init__(self, summary: CalibrateSummary) -> None:
+        super().__init__("; ".join(summary.failures))
+        self.summary = summary
+
+
+def _feed_chunk(
+    calibrator: LiveCalibrator, t_s: FloatArray, mag_ut: FloatArray, accel_mps2: FloatArray
+) -> None:
+    """Feed one chunk of the recording. The fit accumulates every sample as it is fed, so a
+    chunk goes in whole and is fitted once (a refit per 0.25 s of it would only redo the
+    same sums)."""
+    if t_s.size:
+        calibrator.feed(mag_ut, accel_mps2, t_s)
+        calibrator.wait()
+
+
+def _calibrate_recording(
+    options: CalibrateOptions, expected: ExpectedField | None
+) -> CalibrateSummary:
+    path = options.input
+    if path is None:
+        raise BadInput("calibrate needs --input RECORDING.csv or a unit")
+    samples = 0
+    try:
+        with (
+            RawRecordingReader(path, chunk_rows=options.chunk_rows) as reader,
+            LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT) as calibrator,
+        ):
+            for chunk in reader:
+                _feed_chunk(calibrator, chunk.t_s, chunk.mag_ut, chunk.accel_mps2)
+                samples += len(chunk)
+            report = _final_report(calibrator)
+            metadata = dict(reader.metadata)
+    except RecordingError as exc:
+        raise BadInput(str(exc)) from None
+    serial = None
+    text = metadata.get("serial")
+    if text:
+        try:
+            serial = int(text, 0)
+        except ValueError:
+            serial = None
+    return CalibrateSummary(
+        report=report,
+        source=str(path),
+        serial=serial,
+        firmware=metadata.get("firmware"),
+        samples=samples,
+    )
+
+
+def _final_report(calibrator: LiveCalibrator) -> QualityReport:
+    calibrator.wait()
+    calibrator.refit_now()
+    snap = calibrator.wait()
+    if snap is None:
+        raise JobFailed("the calibration engine produced no result")
+    return snap.report
+
+
+async def _calibrate_live(
+    options: CalibrateOptions, spec: LinkSpec, expected: ExpectedField | None
+) -> CalibrateSummary:
+    from compass_studio.calibration.writeback import write_calibration
+    from compass_studio.link import open_link
+    from compass_studio.session import RAW_FIELDS, SessionState, StreamConfig, StreamSession
+
+    rate = options.rate_hz
+    run_col, counter_col = RAW_FIELDS.index("run"), RAW_FIELDS.index("counter")
+    mag_cols = slice(RAW_FIELDS.index("mx"), RAW_FIELDS.index("mz") + 1)
+    accel_cols = slice(RAW_FIELDS.index("ax"), RAW_FIELDS.index("az") + 1)
+    calibrator = LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT)
+    try:
+        async with open_link(spec) as link:
+            session = StreamSession(link, capacity_s=max(30.0, 2 * FEED_CHUNK_S + 10))
+            try:
+                unit = await session.connect(options.address, timeout_s=options.timeout_s)
+                status = await session.read_status()
+                await session.start(StreamConfig(rate_hz=rate, raw=True))
+                loop = asyncio.get_running_loop()
+                t_end = loop.time() + options.duration_s
+                cursor = 0
+                n_samples = 0
+
+                def drain() -> int:
+                    nonlocal cursor
+                    rows, missed = session.raw.since(cursor)
+                    cursor = session.raw.total
+                    if missed:
+                        log.warning(
+                            "%d raw samples overwritten before the calibrator saw them", missed
+                        )
+                    if rows.shape[0]:
+                        # a later run (after a reconnect) is placed far later in stream time
+                        t_s = rows[:, counter_col] / rate + 1e6 * (rows[:, run_col] - 1)
+                        calibrator.feed(
+                            rows[:, mag_cols] * MAG_UT_PER_COUNT,
+                            rows[:, accel_cols] * ACCEL_MPS2_PER_COUNT,
+                            t_s,
+                        )
+                    return int(rows.shape[0])
+
+                while loop.time() < t_end:
+                    await asyncio.sleep(FEED_CHUNK_S)
+                    n_samples += drain()
+                await session.stop_reconnecting()
+                if session.state is SessionState.STREAMING:
+                    await session.stop()
+                await asyncio.sleep(0.05)
+                n_samples += drain()
+                report = await loop.run_in_executor(None, _final_report, calibrator)
+                summary = CalibrateSummary(
+                    report=report,
+                    source=f"{unit.name} ({unit.address}) on the {spec.description}",
+                    serial=status.serial,
+                    firmware=".".join(str(v) for v in status.firmware_version),
+                    samples=n_samples,
+                    write_asked=options.write,
+                )
+                if options.write and report.accepted and report.fit is not None:
+                    wb = await write_calibration(session.client, report.fit.to_protocol)
+                    summary = replace(
+                        summary,
+                        write_steps=tuple((s.name, s.ok, s.message) for s in wb.steps),
+                        written=wb.ok,
+                    )
+                return summary
+            finally:
+                await session.close()
+    finally:
+        calibrator.close()
+
+
+def _location_dict(options: CalibrateOptions) -> dict[str, float] | None:
+    if options.location is None:
+        return None
+    lat, lon = options.location
+    return {"lat_deg": lat, "lon_deg": lon, "alt_km": 0.1, "year": 2026.95}
+
+
+def _num(value: float | None, digits: int = 6) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return round(float(value), digits)
+
+
+def summary_json(summary: CalibrateSummary) -> dict[str, Any]:
+    """The --json object (the README's keys)."""
+    report = summary.report
+    f = report.figures
+    fit = report.fit
+    return {
+        "verdict": report.verdict.value,
+        "model": int(fit.model) if fit else None,
+        "fit_error_pct": _num(f.fit_error_pct),
+        "rms_uT": _num(f.rms_residual_ut),
+        "gaps_pct": _num(f.gaps_pct),
+        "variance_pct": _num(f.variance_pct),
+        "wobble_pct": _num(f.wobble_pct),
+        "field_uT": _num(f.field_ut),
+        "hard_iron_uT": [_num(v) for v in fit.offset_ut] if fit else None,
+        "soft_iron": [[_num(v, 8) for v in row] for row in fit.soft_iron_inverse] if fit else None,
+        "written": summary.written,
+        # the heading error this calibration is predicted to leave (95 % worst case, and RMS)
+        "predicted_heading_error_deg": _num(f.predicted_heading_error_deg),
+        "predicted_heading_rms_deg": _num(f.predicted_heading_rms_deg),
+    }
+
+
+def _check(options: CalibrateOptions) -> None:
+    import sqlalchemy as sa
+
+    from compass_studio.calibration.records import default_url, sqlite_path
+
+    if options.input is not None and options.write:
+        raise BadInput("--write needs a unit (--sim, --hci or the OS stack), not --input")
+    if options.input is None and not RATE_MIN_HZ <= options.rate_hz <= RATE_MAX_HZ:
+        raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    url = options.records_url or default_url()
+    try:
+        sa.engine.make_url(url)
+    except sa.exc.ArgumentError:
+        raise BadInput(f"--records {url}: not a database URL") from None
+    database = sqlite_path(url)
+    if options.out is not None:
+        check_output(
+            options.out,
+            option="--out",
+            inputs=[("input", options.input), ("record store", database)],
+        )
+    if options.input is not None and database is not None and same_file(options.input, database):
+        raise BadInput(f"--input {options.input} is the record store {database}")
+
+
+async def run_calibrate(options: CalibrateOptions) -> CalibrateSummary:
+    """Calibrate (see the module docstring for the outcomes)."""
+    _check(options)
+    expected = expected_field(*options.location) if options.location else None
+    if options.input is not None:
+        summary = _calibrate_recording(options, expected)
+    else:
+        if options.link is None:
+            raise BadInput("calibrate needs --input RECORDING.csv or a unit")
+        summary = await run_ble(_calibrate_live(options, options.link, expected), options.link)
+    failures: list[str] = []
+    summary = _export(options, summary, failures)
+    summary = _store(options, summary, failures)
+    if options.write and not summary.written:
+        failures.append(
+            f"verdict {summary.report.verdict.value}: not written"
+            if not summary.report.accepted
+            else "write-back failed: " + "; ".join(m for _, ok, m in summary.write_steps if not ok)
+        )
+    summary = replace(summary, write_asked=options.write, failures=tuple(failures))
+    if failures:
+        raise CalibrateIncomplete(summary)
+    return summary
+
+
+def _export(
+    options: CalibrateOptions, summary: CalibrateSummary, failures: list[str]
+) -> CalibrateSummary:
+    from compass_studio.calibration import calfile
+
+    if options.out is None:
+        return summary
+    if summary.report.fit is None:
+        log.warning("no fit to export to %s", options.out)
+        return summary
+    cal = calfile.CalibrationFile.from_report(
+        summary.report,
+        serial=summary.serial,
+        firmware=summary.firmware,
+        location=_location_dict(options),
+    )
+    try:
+        calfile.save(cal, options.out)
+    except OSError as exc:
+        failures.append(f"cannot write {options.out}: {exc.strerror or exc}")
+        return summary
+    return replace(summary, exported=options.out)
+
+
+def _store(
+    options: CalibrateOptions, summary: CalibrateSummary, failures: list[str]
+) -> CalibrateSummary:
+    from compass_studio.calibration import records
+
+    location = _location_dict(options)
+    loc = (location["lat_deg"], location["lon_deg"], location["alt_km"]) if location else None
+    record = records.record_from_report(
+        summary.report,
+        serial=summary.serial,
+        firmware=summary.firmware,
+        written=summary.written,
+        location=loc,
+        source=summary.source,
+    )
+    try:
+        with records.RecordStore(options.records_url) as store:
+            record_id = store.add(record)
+    except records.RecordStoreError as exc:
+        failures.append(f"the calibration record was not stored: {exc}")
+        return summary
+    return replace(summary, record_id=record_id)
