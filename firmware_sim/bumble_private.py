@@ -18,7 +18,8 @@ no air time. This module owns the replacement:
   connections (supervision timeout), and the supervision timeout itself: when the host behind a
   controller goes away or resets it (`lose_host`, also on HCI Reset), that controller forgets
   its connections at once and stops transmitting, so each peer's side ends `supervision_timeout_s`
-  later with reason 0x08, as on air; a stall that outlasts the timeout drops the link the same way.
+  later with reason 0x08, as on air. (A `stall` keeps the link up however long it lasts: it
+  models a unit that goes quiet, not a lost link; `drop_connection` is that fault.)
 - small accessors for what the GATT server and the TCP server need from private state
   (`acl_backlog_packets`, `drop_all_connections`, `reset_controller_state`).
 
@@ -244,15 +245,7 @@ class TimedLink(LocalLink):
         """Nothing moves to or from `controller` for `duration_s` (radio blocked)."""
         loop = asyncio.get_running_loop()
         self._stalled_until_s[controller] = loop.time() + duration_s
-        if duration_s >= self.supervision_timeout_s:
-            loop.call_later(self.supervision_timeout_s, self._stall_timed_out, controller)
         self._reschedule()
-
-    def _stall_timed_out(self, controller: TimedController) -> None:
-        if self._is_stalled(controller, asyncio.get_running_loop().time()):
-            for peer_address in list(controller.le_connections):
-                logger.info("%s: stalled past the supervision timeout", controller.name)
-                self.drop_connection(controller, peer_address)
 
     def lose_host(self, controller: TimedController) -> int:
         """The host behind `controller` went away or reset it: its radio stops transmitting.
