@@ -187,23 +187,19 @@ def test_format_1_files_of_earlier_emulators_are_read_and_migrated(tmp_path: Pat
 def test_serve_comes_up_with_a_corrupt_nvm_file(tmp_path: Path, how: str) -> None:
     path = _committed_file(tmp_path)
     _damage(path, how)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "firmware_sim", "serve", "--hci", "tcp-server:127.0.0.1:0",
-         "--nvm-dir", str(tmp_path), "--exit-with-stdin"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert proc.stdout is not None and proc.stdin is not None
-        line = proc.stdout.readline()
-        assert line.startswith("listening on tcp-server:127.0.0.1:"), line
-        proc.stdin.close()
-        assert proc.wait(timeout=30) == 0
-        assert proc.stderr is not None
-        err = proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    command = [sys.executable, "-m", "firmware_sim", "serve", "--hci", "tcp-server:127.0.0.1:0",
+               "--nvm-dir", str(tmp_path), "--exit-with-stdin"]  # fmt: skip
+    pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
+    with subprocess.Popen(command, text=True, **pipes) as proc:  # type: ignore[call-overload]
+        try:
+            line = proc.stdout.readline()
+            assert line.startswith("listening on tcp-server:127.0.0.1:"), line
+            proc.stdin.close()
+            assert proc.wait(timeout=30) == 0
+            err = proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     nvm_lines = [ln for ln in err.splitlines() if "NVM file" in ln]
     assert len(nvm_lines) == 1 and "uncalibrated" in nvm_lines[0], err
     assert "Traceback" not in err
