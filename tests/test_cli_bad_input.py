@@ -182,6 +182,10 @@ def test_a_full_file_system_is_one_line_exit_1_and_leaves_nothing(
     proc, _ = run_cli("replay", recording, "--out", out, preexec_fn=file_size_limit(4096))
     _one_line(proc, 1, f"cannot write {out}", "File too large")
     assert list(tmp_path.iterdir()) == []
+    args = ("stream", "--sim", "--rate", "50", "--duration", "3", "--out", out)
+    proc, _ = run_cli(*args, preexec_fn=file_size_limit(2048))
+    _one_line(proc, 1, f"cannot write {out}", "File too large")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_outputs_follow_the_umask(recording: Path, tmp_path: Path) -> None:

@@ -340,8 +340,11 @@ async def _stream(spec: LinkSpec, options: StreamOptions, stop: StopRequest) -> 
             await session.start(config)
             stop.streaming = True
             metadata = _metadata(link, unit.name, unit.address, first_status, options, started)
-            with _open_output(options, metadata) as output:
-                result = await _drain_until_done(session, rings, output, options, stop)
+            try:
+                with _open_output(options, metadata) as output:
+                    result = await _drain_until_done(session, rings, output, options, stop)
+            except OSError as exc:  # the BLE calls in there handle their own
+                raise write_failed(options.out, exc) from exc
         finally:
             await session.close()
 
