@@ -155,6 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     gui.add_argument("--json", action="store_true", help="soak: figures as one JSON line")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log on stderr")
+    parser.add_argument(
+        "--version", action="store_true", help="print the version (studio, protocol, firmware ABI)"
+    )
+    parser.add_argument(
+        "--install-desktop-entry",
+        action="store_true",
+        help="add the studio to the desktop's application menu (XDG desktop entry and icon)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     scan = sub.add_parser("scan", help="list units advertising the compass service")
@@ -434,6 +442,8 @@ def _calibration_lines(summary: CalibrateSummary) -> list[str]:
         f"source          {summary.source} ({summary.samples} samples, {f.sample_count} kept)",
         f"verdict         {report.verdict.value.upper()}",
         f"model           {int(fit.model) if fit else '-'} parameters (Bc = W^-1 (Br - V))",
+        f"heading error   {_fmt(f.predicted_heading_error_deg)} deg worst, "
+        f"{_fmt(f.predicted_heading_rms_deg)} deg RMS (predicted, 95 %)",
         f"fit error       {_fmt(f.fit_error_pct)} %",
         f"RMS residual    {_fmt(f.rms_residual_ut, '.3f')} uT",
         f"gaps            {_fmt(f.gaps_pct, '.1f')} %",
@@ -518,18 +528,6 @@ def cmd_records(args: argparse.Namespace) -> int:
 
 
 def cmd_gui(args: argparse.Namespace) -> int:
-    import importlib
-
-    try:
-        gui = importlib.import_module("compass_studio.gui")
-    except ModuleNotFoundError as exc:
-        if exc.name != "compass_studio.gui":
-            raise
-        sys.stderr.write(
-            "compass-studio: the GUI is not installed in this build yet; "
-            "use a command: compass-studio {scan,stream,calibrate,replay,records} --help\n"
-        )
-        return EXIT_FAILED
     soak = None
     if args.soak is not None:
         from compass_studio.gui.soak import SoakOptions
@@ -539,9 +537,10 @@ def cmd_gui(args: argparse.Namespace) -> int:
                 f"--rate {args.rate}: the unit streams at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz"
             )
         soak = SoakOptions(args.soak, rate_hz=args.rate, mode=args.mode, write=args.soak_write)
-    result: int = gui.main(
-        soak=soak,
-        json_out=bool(args.json),
+    from compass_studio.gui.app import run
+    from compass_studio.gui.options import GuiOptions
+
+    options = GuiOptions(
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,
@@ -550,7 +549,7 @@ def cmd_gui(args: argparse.Namespace) -> int:
         location=args.location,
         auto_connect=bool(args.auto_connect),
     )
-    return result
+    return run(options, soak=soak, json_out=bool(args.json))
 
 
 # --------------------------------------------------------------------------------------------
@@ -575,13 +574,30 @@ def _raise_stopped(signum: int, _frame: object) -> None:
     raise _Stopped(signum)
 
 
+def _desktop(args: argparse.Namespace) -> int:
+    from compass_studio.desktop import install_desktop_entry, version_line
+
+    if args.version:
+        sys.stdout.write(version_line() + "\n")
+        return EXIT_OK
+    try:
+        entry, icon = install_desktop_entry()
+    except OSError as exc:
+        _fail(f"cannot write the desktop entry: {exc}", EXIT_FAILED)
+    sys.stdout.write(f"desktop entry {entry}\nicon {icon}\n")
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.version or args.install_desktop_entry:
+        return _desktop(args)
     if args.command is not None:  # the GUI handles its own
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, _raise_stopped)
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no SIGHUP on Windows
+            if sig is not None:
+                signal.signal(sig, _raise_stopped)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(levelname)s %(name)s: %(message)s",

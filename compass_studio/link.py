@@ -43,6 +43,7 @@ from bleak.backends.device import BLEDevice
 from bleak.backends.scanner import AdvertisementData
 from bleak.exc import BleakError
 
+from compass_studio.paths import user_data_dir
 from protocol.gatt import COMPASS_DATA, SERVICE_UUID
 
 log = logging.getLogger(__name__)
@@ -83,13 +84,7 @@ def default_sim_nvm_dir() -> Path:
     override = os.environ.get(SIM_NVM_DIR_ENV)
     if override:
         return Path(override)
-    if sys.platform == "win32":
-        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
-    elif sys.platform == "darwin":
-        base = Path.home() / "Library" / "Application Support"
-    else:
-        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
-    return base / "compass-studio" / "emulator"
+    return user_data_dir() / "emulator"
 
 
 def sim_nvm_path(nvm_dir: Path, serial: int) -> Path:
@@ -156,9 +151,12 @@ class Link:
         packet_produced_s: Callable[[int], float | None] | None = None,
         emulated: Any = None,
         exit_status: Callable[[], int | None] | None = None,
+        process_id: int | None = None,
     ) -> None:
         self.spec = spec
         self._exit_status = exit_status
+        #: the process serving this link (the emulator's `serve`), where there is one
+        self.process_id = process_id
         self._scanner_kwargs = scanner_kwargs
         self._client_kwargs = client_kwargs
         self._packet_produced_s = packet_produced_s
@@ -494,6 +492,7 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 kwargs.client,
                 packet_produced_s=clock.produced_s,
                 exit_status=lambda: process.returncode,
+                process_id=process.pid,
             )
         finally:
             if moniker is not None:

@@ -1,4 +1,4 @@
-"""The firmware's static heading accuracy, the gyro-aided tilt, and the batch replay speed.
+"""The firmware's static heading accuracy, the gyro-aided tilt, and the batch replay.
 
 Accuracy: a static unit in a 50 uT, 70 degree inclination field with a 60 uT hard iron; the
 firmware calibrates itself from a tumbling motion, then holds 36 headings x 7 tilts (up to 45
@@ -33,7 +33,7 @@ def _circular_mean_deg(values: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("noise_ut", [0.0, 0.4])
-def test_done_when_heading_accuracy_after_self_calibration(noise_ut: float) -> None:
+def test_heading_accuracy_after_self_calibration(noise_ut: float) -> None:
     rng = np.random.default_rng(2026)
     c = FirmwareCompass(rate_hz=RATE_HZ)
     mag, accel = sense(
@@ -61,7 +61,7 @@ def test_done_when_heading_accuracy_after_self_calibration(noise_ut: float) -> N
     sample_rms = float(np.sqrt(np.mean(np.square(sample_errors))))
     d = c.diagnostics()
     print(
-        f"\nDONE-WHEN (noise {noise_ut} uT): {len(pose_errors)} static poses (36 headings x "
+        f"\naccuracy (noise {noise_ut} uT): {len(pose_errors)} static poses (36 headings x "
         f"{len(TILTS)} tilts <= 45 deg), 50 uT / 70 deg field, 60 uT hard iron: heading error "
         f"RMS {pose_rms:.3f} deg (1 s mean per pose), max {np.max(np.abs(pose_errors)):.3f} deg; "
         f"per sample RMS {sample_rms:.3f} deg; fitted V {np.round(d.hard_iron_ut, 2)} uT "
@@ -145,7 +145,9 @@ def test_gyro_tilt_follows_rotation_from_the_gyro_alone() -> None:
     assert np.abs(angle_error_deg(res.roll_deg, 30.0)).max() < 0.2
 
 
-def test_batch_replay_speed_ten_minutes_at_100_hz() -> None:
+def test_batch_replay_ten_minutes_at_100_hz() -> None:
+    """Every sample of a 10 min batch is processed and packed (its speed is a benchmark figure:
+    `bash scripts/bench.sh --only speed`)."""
     rng = np.random.default_rng(3)
     n = 10 * 60 * 100
     mag, accel = sense(random_rotations(n, rng), hard_iron_ut=HARD_IRON_UT, noise_ut=0.4, rng=rng)
@@ -158,7 +160,6 @@ def test_batch_replay_speed_ten_minutes_at_100_hz() -> None:
         f"\nupdate_batch: {n} samples (10 min at 100 Hz) in {elapsed:.3f} s "
         f"({elapsed / n * 1e6:.2f} us/sample), {len(res.packets)} packets"
     )
-    assert elapsed < 10.0
     assert len(res.packets) == n // 8
     assert res.counter[-1] == n - 1
     # packets carry the headings of their 8 samples and the counter nibbles

@@ -23,7 +23,6 @@ import csv
 import datetime as dt
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from typing import IO, Any, TypeVar
 import sqlalchemy as sa
 
 from compass_studio.calibration.model import RECORDED_FIGURES, Matrix3, QualityReport, Vector3
+from compass_studio.paths import user_data_dir
 from compass_studio.recording import atomic_open
 
 T = TypeVar("T")
@@ -41,7 +41,7 @@ URL_ENVIRONMENT_VARIABLE = "COMPASS_STUDIO_RECORDS_URL"
 TABLE_NAME = "calibration_records"
 VERSION_TABLE_NAME = "compass_studio_schema"
 #: 0: the first release's table (no version table); 1: + `source` (what was calibrated).
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SQLITE_BUSY_TIMEOUT_S = 30.0
 _PREPARE_TRIES = 5
 
@@ -69,17 +69,6 @@ def display_url(url: str) -> str:
         return sa.engine.make_url(url).render_as_string(hide_password=True)
     except sa.exc.ArgumentError:
         return url
-
-
-def user_data_dir() -> Path:
-    """Where the studio keeps its data on this OS."""
-    if sys.platform.startswith("win"):
-        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
-    elif sys.platform == "darwin":
-        base = Path.home() / "Library" / "Application Support"
-    else:
-        base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
-    return base / "compass-studio"
 
 
 def _engine_options(url: str) -> dict[str, Any]:
@@ -133,6 +122,9 @@ class CalibrationRecord:
     expected_inclination_deg: float | None = None
     dip_std_deg: float | None = None
     saturated_fraction: float | None = None
+    # calibration v2: the predicted heading error (95 %, deg; quality.py, heading_error.py)
+    predicted_heading_error_deg: float | None = None
+    predicted_heading_rms_deg: float | None = None
     station: str | None = None
     id: int | None = None
 
@@ -177,6 +169,8 @@ def record_from_report(
     )
 
 
+#: columns newer than the first schema (an older table gets them added, see RecordStore)
+_ADDED_FLOAT_COLUMNS = ("predicted_heading_error_deg", "predicted_heading_rms_deg")
 _FLOAT_COLUMNS = (
     "field_ut",
     "fit_error_pct",
@@ -193,6 +187,7 @@ _FLOAT_COLUMNS = (
     "expected_inclination_deg",
     "dip_std_deg",
     "saturated_fraction",
+    *_ADDED_FLOAT_COLUMNS,
 )
 _OFFSET_COLUMNS = ("offset_x_ut", "offset_y_ut", "offset_z_ut")
 _SOFT_COLUMNS = ("w_xx", "w_yy", "w_zz", "w_xy", "w_xz", "w_yz")
@@ -323,6 +318,11 @@ class RecordStore:
                     conn.exec_driver_sql(
                         f"ALTER TABLE {self.table.name} ADD COLUMN source {column}"
                     )
+                if version < 2:  # 1 -> 2: the predicted heading error figures
+                    for name in _ADDED_FLOAT_COLUMNS:
+                        conn.exec_driver_sql(
+                            f"ALTER TABLE {self.table.name} ADD COLUMN {name} FLOAT"
+                        )
             conn.execute(sa.delete(versions).where(versions.c.table_name == self.table.name))
             conn.execute(
                 sa.insert(versions).values(table_name=self.table.name, version=SCHEMA_VERSION)

@@ -98,29 +98,15 @@ class CalibrateIncomplete(JobFailed):
         self.summary = summary
 
 
-def _feed_chunks(
-    calibrator: LiveCalibrator,
-    t_s: FloatArray,
-    mag_ut: FloatArray,
-    accel_mps2: FloatArray,
-    origin_s: float,
+def _feed_chunk(
+    calibrator: LiveCalibrator, t_s: FloatArray, mag_ut: FloatArray, accel_mps2: FloatArray
 ) -> None:
-    """Feed in windows of FEED_CHUNK_S stream time from `origin_s` (the recording's first
-    sample, so a file read in chunks is fed as a whole one), waiting for each refit (as live
-    would)."""
-    if t_s.size == 0:
-        return
-    first = math.floor((float(t_s[0]) - origin_s) / FEED_CHUNK_S)
-    last = math.floor((float(t_s[-1]) - origin_s) / FEED_CHUNK_S) + 1
-    edges = np.searchsorted(t_s, origin_s + FEED_CHUNK_S * np.arange(first, last + 1))
-    edges = np.unique(np.append(edges, t_s.size))
-    start = 0
-    for end in edges:
-        if end <= start:
-            continue
-        calibrator.feed(mag_ut[start:end], accel_mps2[start:end], t_s[start:end])
+    """Feed one chunk of the recording. The fit accumulates every sample as it is fed, so a
+    chunk goes in whole and is fitted once (a refit per 0.25 s of it would only redo the
+    same sums)."""
+    if t_s.size:
+        calibrator.feed(mag_ut, accel_mps2, t_s)
         calibrator.wait()
-        start = int(end)
 
 
 def _calibrate_recording(
@@ -135,11 +121,8 @@ def _calibrate_recording(
             RawRecordingReader(path, chunk_rows=options.chunk_rows) as reader,
             LiveCalibrator(expected=expected, saturation_ut=MAG_SATURATION_UT) as calibrator,
         ):
-            origin_s: float | None = None
             for chunk in reader:
-                if origin_s is None:
-                    origin_s = float(chunk.t_s[0])
-                _feed_chunks(calibrator, chunk.t_s, chunk.mag_ut, chunk.accel_mps2, origin_s)
+                _feed_chunk(calibrator, chunk.t_s, chunk.mag_ut, chunk.accel_mps2)
                 samples += len(chunk)
             report = _final_report(calibrator)
             metadata = dict(reader.metadata)
@@ -273,6 +256,9 @@ def summary_json(summary: CalibrateSummary) -> dict[str, Any]:
         "hard_iron_uT": [_num(v) for v in fit.offset_ut] if fit else None,
         "soft_iron": [[_num(v, 8) for v in row] for row in fit.soft_iron_inverse] if fit else None,
         "written": summary.written,
+        # the heading error this calibration is predicted to leave (95 % worst case, and RMS)
+        "predicted_heading_error_deg": _num(f.predicted_heading_error_deg),
+        "predicted_heading_rms_deg": _num(f.predicted_heading_rms_deg),
     }
 
 

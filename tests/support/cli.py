@@ -30,8 +30,9 @@ def run_cli(
     preexec_fn: Callable[[], None] | None = None,
 ) -> tuple[subprocess.CompletedProcess[str], float]:
     """Run `compass-studio ARGS` (`env`: extra environment variables); the finished process
-    and its wall time in seconds."""
-    full_env = {**os.environ, "PYTHONWARNINGS": "ignore::DeprecationWarning", **(env or {})}
+    and its wall time in seconds. Deprecations are errors in the child too, as in
+    this process (pyproject's filterwarnings)."""
+    full_env = {**os.environ, "PYTHONWARNINGS": "error::DeprecationWarning", **(env or {})}
     start = time.perf_counter()
     proc = subprocess.run(
         [console_script(), *map(str, args)],
