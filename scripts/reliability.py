@@ -456,6 +456,7 @@ class Serve:
             if self.process.stdout.readline().startswith("listening"):
                 return
             self.process.wait()
+            self.process.stdout.close()
             time.sleep(0.2)
         raise RuntimeError("serve did not start")
 
@@ -463,6 +464,8 @@ class Serve:
         if self.process is not None and self.process.poll() is None:
             self.process.kill()
             self.process.wait()
+        if self.process is not None and self.process.stdout is not None:
+            self.process.stdout.close()
 
 
 def _wait_for_data(directory: Path, min_bytes: int) -> None:

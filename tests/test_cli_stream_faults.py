@@ -53,6 +53,7 @@ class Serve:
             if line.startswith("listening on"):
                 return
             self.process.wait(timeout=10)
+            self.process.stdout.close()
             assert time.monotonic() < deadline, "serve did not start again on its port"
             time.sleep(0.2)
 
@@ -61,6 +62,7 @@ class Serve:
         if self.process is not None and self.process.poll() is None:
             self.process.kill()
             self.process.wait(timeout=10)
+        self._close_pipe()
 
     def stop(self) -> None:
         if self.process is not None and self.process.poll() is None:
@@ -70,6 +72,11 @@ class Serve:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout=10)
+        self._close_pipe()
+
+    def _close_pipe(self) -> None:
+        if self.process is not None and self.process.stdout is not None:
+            self.process.stdout.close()
 
 
 @pytest.fixture()
