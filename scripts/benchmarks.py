@@ -735,26 +735,33 @@ def bench_link(duration_s: float) -> list[Row]:
 
 
 def bench_studio(soak_s: float) -> list[Row]:
-    """The studio's soak in the free-core and busy-core conditions (scripts/bench_studio.py)."""
+    """The studio's soak in the free-core and busy-core conditions (scripts/bench_studio.py):
+    one row per condition with every figure of the soak."""
     proc, _ = run(
         [sys.executable, str(REPO / "scripts" / "bench_studio.py"), "--seconds", f"{soak_s:g}"],
         timeout_s=4 * soak_s + 300,
     )
     rows = []
     for line in proc.stdout.splitlines():
-        result = json.loads(line)
-        condition, goals = result["condition"], result["goals"]
-        label = "free core" if condition == "free" else "core shared with a busy process"
-        command = f"bash scripts/bench.sh --only studio  # {result['command']}"
-        for key in (
-            "fps", "frame_ms_p50", "frame_ms_p99", "loop_lag_ms_p99", "cpu_pct", "received",
-            "lost", "gatt_read_ms_p50", "gatt_read_ms_max", "min_window_px", "writeback_ms",
-        ):  # fmt: skip
-            if key in result:
-                rows.append(
-                    Row(f"studio soak {soak_s:g} s at 200 Hz raw, {label}: {key}",
-                        str(result[key]), goals.get(key, ""), command)
-                )  # fmt: skip
+        r = json.loads(line)
+        label = "free core" if r["condition"] == "free" else "core shared with a spinning process"
+        width, height = r["min_window_px"]
+        figure = (
+            f"fps {r['fps']}, frame p50/p99 {r['frame_ms_p50']}/{r['frame_ms_p99']} ms, "
+            f"loop lag p99 {r['loop_lag_ms_p99']} ms, CPU {r['cpu_pct']} % of a core, "
+            f"received {r['received']}, lost {r['lost']}, status read p50/max "
+            f"{r['gatt_read_ms_p50']}/{r['gatt_read_ms_max']} ms, min window {width}x{height}"
+            + (f", write-back {r['writeback_ms']} ms" if "writeback_ms" in r else "")
+        )
+        target = ", ".join(f"{key} {goal}" for key, goal in r["goals"].items())
+        rows.append(
+            Row(
+                f"studio soak {soak_s:g} s, 200 Hz heading + raw, calibration live, {label}",
+                figure,
+                target + ", min window within 1366x740",
+                "bash scripts/bench.sh --only studio",
+            )
+        )
     return rows
 
 
