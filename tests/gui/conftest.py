@@ -9,6 +9,7 @@ on the Qt thread, as in the studio itself.
 from __future__ import annotations
 
 import asyncio
+import gc
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -59,3 +60,25 @@ async def wait_until(
             raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
         await asyncio.sleep(poll_s)
     return time.perf_counter() - start
+
+
+def open_window(options: Any, size_px: tuple[int, int] = (1600, 980)) -> Any:
+    """A shown studio window (no 3D view), closed by `close_window`."""
+    from compass_studio.gui.main_window import MainWindow
+
+    _qapp().setQuitOnLastWindowClosed(False)  # the studio's own setting
+    window = MainWindow(options, allow_gl=False)
+    window.resize(*size_px)
+    window.show()
+    return window
+
+
+async def close_window(window: Any) -> None:
+    """Close the studio window and delete its Qt objects now, while the test still holds their
+    Python wrappers: deleted later, after the wrappers were collected, Qt calls pyqtgraph
+    overrides on fresh wrappers whose __init__ never ran."""
+    await window.controller.close()
+    window.close()
+    window.deleteLater()
+    await asyncio.sleep(0.2)
+    gc.collect()  # now, not at a random allocation in the next test

@@ -7,13 +7,11 @@ Deadlines are generous (a loaded CI machine); the assertions are about behaviour
 from __future__ import annotations
 
 import asyncio
-import gc
 import os
 import signal
 from typing import Any
 
 import pytest
-from PySide6.QtWidgets import QApplication
 from pytestqt.qtbot import QtBot
 
 from compass_studio.calibration import writeback
@@ -23,7 +21,7 @@ from compass_studio.gui.options import GuiOptions
 from compass_studio.link_health import LinkCondition, link_health
 from compass_studio.session import SessionState
 from protocol import StatusFlags
-from tests.gui.conftest import wait_until
+from tests.gui.conftest import close_window, open_window, wait_until
 
 pytest.importorskip("firmware_sim.unit")
 
@@ -34,19 +32,11 @@ STALL_S = 4.0
 
 
 def _window(options: GuiOptions) -> MainWindow:
-    QApplication.instance().setQuitOnLastWindowClosed(False)
-    window = MainWindow(options, allow_gl=False)
-    window.resize(*LAPTOP_PX)
-    window.show()
+    window: MainWindow = open_window(options, LAPTOP_PX)
     return window
 
 
-async def _close(window: MainWindow) -> None:
-    await window.controller.close()
-    window.close()
-    window.deleteLater()
-    await asyncio.sleep(0.2)
-    gc.collect()
+_close = close_window
 
 
 async def _stream(window: MainWindow, rate_hz: int = 50) -> None:

@@ -8,12 +8,11 @@ calibration is still on the unit after switching its motion to magnet-approach.
 from __future__ import annotations
 
 import asyncio
-import gc
 import time
 from pathlib import Path
 
 import pytest
-from PySide6.QtWidgets import QApplication, QFileDialog
+from PySide6.QtWidgets import QFileDialog
 from pytestqt.qtbot import QtBot
 
 from compass_studio.calibration import RecordStore, calfile
@@ -22,28 +21,17 @@ from compass_studio.gui.main_window import TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_
 from compass_studio.gui.options import GuiOptions
 from protocol import StatusFlags
 
-from .conftest import wait_until
+from .conftest import close_window, open_window, wait_until
 
 pytest.importorskip("firmware_sim.unit")
 
 
-def _window(qtbot: QtBot, options: GuiOptions) -> MainWindow:
-    QApplication.instance().setQuitOnLastWindowClosed(False)  # the studio's own setting
-    window = MainWindow(options, allow_gl=False)
-    window.resize(1600, 980)
-    window.show()
+def _window(_qtbot: QtBot, options: GuiOptions) -> MainWindow:
+    window: MainWindow = open_window(options)
     return window
 
 
-async def _close(window: MainWindow) -> None:
-    await window.controller.close()
-    window.close()
-    # delete the window's C++ objects now, while the test still holds their Python wrappers:
-    # deleted later, after the wrappers were collected, Qt calls pyqtgraph overrides on fresh
-    # wrappers whose __init__ never ran
-    window.deleteLater()
-    await asyncio.sleep(0.2)
-    gc.collect()  # now, not at a random allocation in the next test
+_close = close_window
 
 
 async def test_scan_connect_stream_calibrate_write(
