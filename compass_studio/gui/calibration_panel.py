@@ -90,13 +90,21 @@ def figure_rows(report: QualityReport, gates: Gates = DEFAULT_GATES) -> list[Fig
     f = report.figures
     model = report.fit.model if report.fit else FitModel.HARD_IRON
     need = gates.min_samples[model]
+    heading_limit = gates.heading_error_deg
     rows = [
+        # the verdict's figure first: how wrong the heading is predicted to be (95 %)
+        FigureRow(
+            "predicted heading error",
+            f"{_f(f.predicted_heading_error_deg)}° worst, {_f(f.predicted_heading_rms_deg)}° RMS",
+            f"good < {heading_limit.good_enter:g}°, ok < {heading_limit.acceptable_enter:g}°",
+            grade(f.predicted_heading_error_deg, heading_limit),
+        ),
         FigureRow(
             "samples kept",
             str(f.sample_count),
             f"≥ {need} for model {int(model)}",
             "good" if f.sample_count >= need else "refused",
-        )
+        ),
     ]
     for name, value, limit, unit in (
         ("coverage gaps", f.gaps_pct, gates.gaps_pct, "%"),
@@ -348,8 +356,8 @@ class CalibrationPanel(QWidget):
         if accepted is not None and accepted.fit is not None:
             self.ready.setText(
                 f"Ready to write: a {accepted.verdict.value} {int(accepted.fit.model)}-parameter "
-                f"fit (fit error {accepted.figures.fit_error_pct:.2f} %, "
-                f"RMS {accepted.figures.rms_residual_ut:.2f} µT)."
+                f"fit: heading within {_f(accepted.figures.predicted_heading_error_deg)}° "
+                f"(predicted, 95 %), fit error {accepted.figures.fit_error_pct:.2f} %."
             )
         else:
             self.ready.setText("Nothing to write yet: only good or acceptable fits are written.")
