@@ -94,8 +94,8 @@ def figure_rows(report: QualityReport, gates: Gates = DEFAULT_GATES) -> list[Fig
     rows = [
         # the verdict's figure first: how wrong the heading is predicted to be (95 %)
         FigureRow(
-            "predicted heading error",
-            f"{_f(f.predicted_heading_error_deg)}° worst, {_f(f.predicted_heading_rms_deg)}° RMS",
+            "heading error",
+            f"{_f(f.predicted_heading_error_deg)}°, RMS {_f(f.predicted_heading_rms_deg)}°",
             f"good < {heading_limit.good_enter:g}°, ok < {heading_limit.acceptable_enter:g}°",
             grade(f.predicted_heading_error_deg, heading_limit),
         ),
