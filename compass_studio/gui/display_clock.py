@@ -5,7 +5,9 @@ Owns `DisplayClock`. GUI thread. A tick runs the window's `on_tick` (views pull 
 (paints, posted events), which ends the frame. The next tick is scheduled only then, at least
 `MIN_IDLE_S` later: a frame that overruns its period delays the next one, so ticks never run back
 to back and BLE notifications, GATT answers and the calibrator's results always get the loop
-between two frames. Frame times (tick + the paints it caused) are kept for the soak.
+between two frames; the schedule itself is kept (small overruns are made up by shorter gaps,
+a frame a whole period late skips ticks). Frame times (tick + the paints it caused) are kept
+for the soak.
 """
 
 from __future__ import annotations
@@ -75,8 +77,12 @@ class DisplayClock(QObject):
         for listener in self.frame_listeners:
             listener()
         if self._running:
-            # ticks keep to a fixed schedule while frames are short; a long frame moves the
-            # schedule (no catching up: missed ticks are skipped, never run back to back)
+            # Ticks keep to a fixed schedule: after a frame that overran a little, the next
+            # ones come sooner (always MIN_IDLE_S after the last frame, never back to back)
+            # until the schedule is kept again; a frame more than a period late skips ticks.
             now_s = time.perf_counter()
-            self._due_s = max(self._due_s + self.period_s, now_s + MIN_IDLE_S)
-            self._tick_timer.start(max(0, round((self._due_s - now_s) * 1000)))
+            self._due_s += self.period_s
+            if now_s + MIN_IDLE_S > self._due_s + self.period_s:
+                self._due_s = now_s + MIN_IDLE_S
+            wait_s = max(self._due_s - now_s, MIN_IDLE_S)
+            self._tick_timer.start(round(wait_s * 1000))
