@@ -120,7 +120,7 @@ class HeadingPlot(QWidget):
         if n == 0:
             return
         t = s.t_s[-n:] - (data_age_s if math.isfinite(data_age_s) else 0.0)
-        h = s.values[-n:, 0].copy()
+        h = s.values[-n:, 0]
         breaks = ~s.connect[-n:]  # a wrap through 0/360, or a gap: no line to the next point
         h_line = h.copy()
         h_line[:-1][breaks[:-1]] = np.nan

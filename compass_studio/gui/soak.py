@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 #: how long the soak waits for the first streamed sample before it says no unit streamed (s)
 FIRST_SAMPLE_TIMEOUT_S = 30.0
 LOOP_PROBE_S = 0.010
-WINDOW_SAMPLE_S = 0.25
+#: how often the soak samples the window's minimum size and polls the write-back (s)
+POLL_S = 0.05
 
 
 class SoakError(Exception):
@@ -182,7 +183,7 @@ async def run_soak(window: MainWindow, options: SoakOptions) -> dict[str, Any]:
         window.tabs.setCurrentIndex(tab)
         tab_end = wall0_s + share_s * (tab + 1)
         while loop.time() < tab_end:
-            await asyncio.sleep(min(WINDOW_SAMPLE_S / 5, max(0.0, tab_end - loop.time())))
+            await asyncio.sleep(min(POLL_S, max(0.0, tab_end - loop.time())))
             if controller.session is not None:
                 sessions.setdefault(id(controller.session), controller.session)
                 if controller.streaming:
