@@ -4,7 +4,8 @@ metre away.
 Owns `CompassRose`. GUI thread. `show_heading()` is called from the display clock's tick (via
 the heading view) and asks for a repaint only when what is drawn changes (the heading rounded to
 0.1°, stale or not, which north); Qt paints nothing while the widget is hidden. Pens, brushes and
-fonts are made once and shared by every paint.
+fonts are made once and shared by every paint, and the scale (ticks and letters, most of a
+paint's cost) is drawn once per size into a pixmap that every paint copies.
 """
 
 from __future__ import annotations
@@ -12,7 +13,16 @@ from __future__ import annotations
 import math
 
 from PySide6.QtCore import QPointF, QRectF, Qt
-from PySide6.QtGui import QBrush, QColor, QFont, QPainter, QPaintEvent, QPen, QPolygonF
+from PySide6.QtGui import (
+    QBrush,
+    QColor,
+    QFont,
+    QPainter,
+    QPaintEvent,
+    QPen,
+    QPixmap,
+    QPolygonF,
+)
 from PySide6.QtWidgets import QSizePolicy, QWidget
 
 #: the dial's smallest side (px) and the heading numerals' size (pt): readable from a metre
@@ -56,6 +66,8 @@ class CompassRose(QWidget):
         self._pointer_brush = QBrush(_POINTER)
         self._stale_brush = QBrush(_MUTED)
         self._no_pen = QPen(Qt.PenStyle.NoPen)
+        self._scale: QPixmap | None = None  # the scale drawn for `_scale_key`
+        self._scale_key: tuple[int, int, float] = (0, 0, 0.0)
 
     def heightForWidth(self, width: int) -> int:
         return width
@@ -88,9 +100,25 @@ class CompassRose(QWidget):
         painter.drawEllipse(centre, radius, radius)
         # the pointer under the scale: the letter it points at stays readable
         self._paint_pointer(painter, centre, radius)
-        self._paint_scale(painter, centre, radius)
+        painter.drawPixmap(0, 0, self._scale_pixmap(centre, radius))
         self._paint_numerals(painter, centre, radius)
         painter.end()
+
+    def _scale_pixmap(self, centre: QPointF, radius: float) -> QPixmap:
+        """The scale on a transparent pixmap the widget's size, drawn again only on resize or
+        on a screen of another pixel ratio."""
+        ratio = self.devicePixelRatioF()
+        key = (self.width(), self.height(), ratio)
+        if self._scale is None or key != self._scale_key:
+            pixmap = QPixmap(round(self.width() * ratio), round(self.height() * ratio))
+            pixmap.setDevicePixelRatio(ratio)
+            pixmap.fill(Qt.GlobalColor.transparent)
+            painter = QPainter(pixmap)
+            painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
+            self._paint_scale(painter, centre, radius)
+            painter.end()
+            self._scale, self._scale_key = pixmap, key
+        return self._scale
 
     def _paint_scale(self, painter: QPainter, centre: QPointF, radius: float) -> None:
         painter.setPen(self._tick_pen)

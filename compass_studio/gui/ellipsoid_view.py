@@ -23,6 +23,7 @@ from compass_studio.device.livedata import recent_raw_mag_ut
 from compass_studio.device.session import StreamSession
 from compass_studio.gui import theme
 from compass_studio.gui.plot_range import SHRINK_BELOW, RangeKeeper
+from compass_studio.gui.point_cloud import PointCloudItem
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +82,8 @@ class EllipsoidView(QWidget):
         self.graphics = pg.GraphicsLayoutWidget()
         self.raw_plots: list[pg.PlotItem] = []
         self.cal_plots: list[pg.PlotItem] = []
-        self.raw_points: list[pg.PlotDataItem] = []
-        self.cal_points: list[pg.PlotDataItem] = []
+        self.raw_points: list[PointCloudItem] = []
+        self.cal_points: list[PointCloudItem] = []
         self.centre_marks: list[pg.PlotDataItem] = []
         self.circles: list[pg.PlotDataItem] = []
         self.points_drawn = 0
@@ -98,15 +99,8 @@ class EllipsoidView(QWidget):
             raw = self.graphics.addPlot(row=0, col=col, title=f"raw Br, {a}{b}")
             theme.style_plot(raw, f"B{b.lower()}", "µT", f"B{a.lower()}", "µT")
             raw.setAspectLocked(True)
-            self.raw_points.append(
-                raw.plot(
-                    pen=None,
-                    symbol="o",
-                    symbolSize=3,
-                    symbolPen=None,
-                    symbolBrush=pg.mkBrush(theme.RAW_COLOUR),
-                )
-            )
+            self.raw_points.append(PointCloudItem(theme.RAW_COLOUR))
+            raw.addItem(self.raw_points[-1])
             self.centre_marks.append(
                 raw.plot(
                     pen=None,
@@ -124,15 +118,8 @@ class EllipsoidView(QWidget):
                     pen=pg.mkPen(theme.REFERENCE_COLOUR, width=1.5, style=Qt.PenStyle.DashLine)
                 )
             )
-            self.cal_points.append(
-                cal.plot(
-                    pen=None,
-                    symbol="o",
-                    symbolSize=3,
-                    symbolPen=None,
-                    symbolBrush=pg.mkBrush(theme.CALIBRATED_COLOUR),
-                )
-            )
+            self.cal_points.append(PointCloudItem(theme.CALIBRATED_COLOUR))
+            cal.addItem(self.cal_points[-1])
             self.raw_plots.append(raw)
             self.cal_plots.append(cal)
             raw.disableAutoRange()

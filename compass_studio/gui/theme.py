@@ -7,6 +7,7 @@ usual convention), verdict colours from green (good) to red (refused).
 from __future__ import annotations
 
 import pyqtgraph as pg
+from PySide6.QtWidgets import QGraphicsItem
 
 AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # X, Y, Z
 AXIS_NAMES = ("X", "Y", "Z")
@@ -53,3 +54,8 @@ def style_plot(
         plot.setLabel(name, text, units=units)
     plot.showGrid(x=True, y=True, alpha=0.25)
     plot.setMenuEnabled(False)
+    # With the grid on, an axis item spans the whole plot, so every curve update repainted
+    # its ticks, grid lines and labels; cached, a repaint is a pixmap copy until the axis
+    # itself changes (range, size, labels).
+    for name in ("left", "bottom"):
+        plot.getAxis(name).setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
