@@ -5,8 +5,9 @@ Owns `DisplayClock`. GUI thread. A tick runs the window's `on_tick` (views pull 
 (paints, posted events), which ends the frame. The next tick is scheduled only then, at least
 `MIN_IDLE_S` later: a frame that overruns its period delays the next one, so ticks never run back
 to back and BLE notifications, GATT answers and the calibrator's results always get the loop
-between two frames; the schedule itself is kept (small overruns are made up by shorter gaps,
-a frame a whole period late skips ticks). Frame times (tick + the paints it caused) are kept
+between two frames; the schedule itself is kept (overruns are made up by shorter gaps, so an
+occasional long frame costs no tick; only a backlog of more than `MAX_BACKLOG_PERIODS`, a
+display that cannot keep up, drops ticks). Frame times (tick + the paints it caused) are kept
 for the soak.
 """
 
@@ -20,8 +21,22 @@ from PySide6.QtCore import QObject, Qt, QTimer
 
 #: idle time left to the loop between two frames, however long a frame took (s)
 MIN_IDLE_S = 0.008
+#: periods the schedule may fall behind and still make them up with shorter gaps
+MAX_BACKLOG_PERIODS = 2
 #: frame times kept (the last minute at 30 frames/s)
 FRAME_HISTORY = 1800
+
+
+def next_tick(due_s: float, now_s: float, period_s: float) -> tuple[float, float]:
+    """(when the next tick is due, how long to wait for it) after a frame that ended at `now_s`,
+    the last tick having been due at `due_s`. Ticks keep to a fixed schedule: after a frame that
+    overran, the next ones come sooner (always MIN_IDLE_S after the last frame, never back to
+    back) until the schedule is kept again; more than MAX_BACKLOG_PERIODS behind, ticks are
+    dropped and the schedule starts again from now."""
+    due_s += period_s
+    if now_s + MIN_IDLE_S > due_s + MAX_BACKLOG_PERIODS * period_s:
+        due_s = now_s + MIN_IDLE_S
+    return due_s, max(due_s - now_s, MIN_IDLE_S)
 
 
 class DisplayClock(QObject):
@@ -77,12 +92,5 @@ class DisplayClock(QObject):
         for listener in self.frame_listeners:
             listener()
         if self._running:
-            # Ticks keep to a fixed schedule: after a frame that overran a little, the next
-            # ones come sooner (always MIN_IDLE_S after the last frame, never back to back)
-            # until the schedule is kept again; a frame more than a period late skips ticks.
-            now_s = time.perf_counter()
-            self._due_s += self.period_s
-            if now_s + MIN_IDLE_S > self._due_s + self.period_s:
-                self._due_s = now_s + MIN_IDLE_S
-            wait_s = max(self._due_s - now_s, MIN_IDLE_S)
+            self._due_s, wait_s = next_tick(self._due_s, time.perf_counter(), self.period_s)
             self._tick_timer.start(round(wait_s * 1000))

@@ -116,3 +116,22 @@ def test_lost_counts_are_red_only_when_nonzero() -> None:
 
     assert _lost(0) == "lost 0"
     assert "color:#cf222e" in _lost(3) and "lost 3" in _lost(3)
+
+
+def test_display_ticks_make_up_an_overrun_and_drop_ticks_only_when_far_behind() -> None:
+    from compass_studio.gui.display_clock import MIN_IDLE_S, next_tick
+
+    period = 1.0 / 30.0
+    due, wait = next_tick(0.0, 0.010, period)  # a 10 ms frame: the next tick on schedule
+    assert due == pytest.approx(period) and wait == pytest.approx(period - 0.010)
+    due, wait = next_tick(0.0, 0.050, period)  # overran by half a period: sooner, not skipped
+    assert due == pytest.approx(period) and wait == pytest.approx(MIN_IDLE_S)
+    # three long frames in a row keep the schedule (each next tick MIN_IDLE_S after the frame)
+    due, ends = 0.0, 0.0
+    for _ in range(3):
+        ends = max(ends, due) + 0.045
+        due, wait = next_tick(due, ends, period)
+        ends += wait
+    assert due == pytest.approx(3 * period) and wait == pytest.approx(MIN_IDLE_S)
+    due, wait = next_tick(0.0, 0.200, period)  # six periods behind: start again from now
+    assert due == pytest.approx(0.200 + MIN_IDLE_S) and wait == pytest.approx(MIN_IDLE_S)
