@@ -47,6 +47,9 @@ class CompassRose(QWidget):
         policy = QSizePolicy(QSizePolicy.Policy.Preferred, QSizePolicy.Policy.Preferred)
         policy.setHeightForWidth(True)
         self.setSizePolicy(policy)
+        # opaque: a repaint fills its own background, so Qt does not repaint every parent
+        # under the dial first (the window, the splitter, the heading view) at 30 frames/s
+        self.setAttribute(Qt.WidgetAttribute.WA_OpaquePaintEvent, True)
         self.heading_deg: float | None = None
         self.stale = False
         self.north_label = "magnetic"
@@ -94,6 +97,7 @@ class CompassRose(QWidget):
         radius = side / 2.0 - 4.0
         centre = QPointF(self.width() / 2.0, self.height() / 2.0)
         painter = QPainter(self)
+        painter.fillRect(self.rect(), self.palette().window())
         painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
         painter.setPen(self._ring_pen)
         painter.setBrush(self._face_brush)

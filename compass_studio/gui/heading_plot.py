@@ -62,6 +62,8 @@ class HeadingPlot(QWidget):
         self.stale_label.setStyleSheet("color: #cf222e; font-weight: 600;")
         self.stale_label.setVisible(False)
         self.readout.setMinimumWidth(215)
+        # opaque (its own background): a new heading repaints the label, not its parents
+        self.readout.setAutoFillBackground(True)
         self.caption = QLabel(CAPTION)
         self.caption.setAlignment(Qt.AlignmentFlag.AlignCenter)
         self.caption.setWordWrap(True)

@@ -7,6 +7,7 @@ usual convention), verdict colours from green (good) to red (refused).
 from __future__ import annotations
 
 import pyqtgraph as pg
+from PySide6.QtGui import QPixmapCache
 from PySide6.QtWidgets import QGraphicsItem
 
 AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # X, Y, Z
@@ -26,6 +27,8 @@ VERDICT_COLOURS = {
 #: coverage region colours by sample count: 0, 1, 2, 3 or more
 COVERAGE_COLOURS = ("#cf222e", "#fb8f44", "#d4a72c", "#2da44e")
 DISPLAY_FPS = 30.0
+#: Qt's pixmap cache (KB): room for every plot's cached axes at 4K
+PIXMAP_CACHE_KB = 96 * 1024
 
 _applied = False
 
@@ -36,6 +39,9 @@ def apply() -> None:
     if _applied:
         return
     pg.setConfigOptions(background="w", foreground="#24292f", antialias=False)
+    # the plots' cached axes (style_plot) live in Qt's pixmap cache: each is about the size of
+    # its plot, and a dozen plots overflow the default 10 MB, which would re-render them all
+    QPixmapCache.setCacheLimit(max(QPixmapCache.cacheLimit(), PIXMAP_CACHE_KB))
     _applied = True
 
 
