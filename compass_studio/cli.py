@@ -275,9 +275,15 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("--timeout", type=_seconds, default=10.0, metavar="S")
     insp.add_argument("--calibration", default="auto", metavar="auto|CAL.json")
     insp.add_argument("--location", type=_location, metavar="LAT,LON")
-    insp.add_argument("--csv", type=Path, metavar="R.csv", help="the segments, one row each")
+    insp.add_argument(
+        "--csv",
+        type=Path,
+        metavar="R.csv",
+        help="the segments, one row each; with --all: a directory (inspect-SERIAL.csv each)",
+    )
     insp.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    _add_report_options(insp)
+    _add_report_options(insp)  # with --all, --report names a directory (inspect-SERIAL.pdf)
+    _add_tray_options(insp, labels=True)
 
     recs = sub.add_parser("records", help="list (or export) the stored calibration records")
     recs.add_argument("--records", metavar="URL", help="record store URL (default: local SQLite)")
@@ -896,6 +902,12 @@ def _print_inertial(summary: Any, figures: dict[str, Any], as_json: bool) -> Non
 def cmd_inspect(args: argparse.Namespace) -> int:
     from compass_studio.jobs.inspect import InspectOptions, run_inspect
 
+    if args.all:
+        return cmd_inspect_all(args)
+    if args.batch is not None:
+        raise BadInput("--batch needs --all")
+    if args.units is not None:
+        raise BadInput("--units needs --sim and --all")
     if args.input is not None and (args.scenario or args.link_interval_ms is not None):
         raise BadInput("--scenario and --link-interval-ms need --sim")
     options = InspectOptions(
@@ -916,6 +928,82 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     summary = asyncio.run(run_inspect(options))
     _print_inspection(summary, args.json)
     return EXIT_OK
+
+
+def cmd_inspect_all(args: argparse.Namespace) -> int:
+    """`inspect --all`: a line per unit as it finishes, the batch's line last."""
+    from compass_studio.jobs.inspect import InspectOptions
+    from compass_studio.jobs.inspect_all import (
+        InspectAllOptions,
+        NoUnitInspected,
+        OutputsNotWritten,
+        run_inspect_all,
+    )
+
+    _check_tray(args)
+    spec = _link(args)
+    options = InspectAllOptions(
+        link=spec,
+        inspect=InspectOptions(
+            link=spec,
+            input=args.input,
+            calibration=args.calibration,
+            duration_s=args.duration,
+            rate_hz=args.rate,
+            timeout_s=args.timeout,
+            location=args.location,
+            operator=args.operator,
+            station=args.station,
+            note=args.note,
+        ),
+        expected_units=spec.units if args.sim else None,
+        csv_dir=args.csv,
+        report_dir=args.report,
+        batch=args.batch,
+    )
+    try:
+        summary = asyncio.run(
+            run_inspect_all(options, on_unit=lambda r: _print_unit_inspection(r, args.json))
+        )
+    except (NoUnitInspected, OutputsNotWritten) as exc:
+        _print_inspection_batch(exc.summary, args.json)
+        raise
+    _print_inspection_batch(summary, args.json)
+    return EXIT_OK
+
+
+def _print_unit_inspection(result: Any, as_json: bool) -> None:
+    from compass_studio.jobs.inspect_all import unit_json
+
+    line = unit_json(result)
+    if as_json:
+        _emit_json(line)
+        return
+    if result.error is not None:
+        text = f"FAILED: {result.error}"
+    else:
+        files = [f for f in (line["csv"], line["report"]) if f is not None]
+        text = (
+            f"{line['verdict']}, {len(line['segments'])} segments, "
+            f"{_fmt(line['flagged_pct'], '.1f')} % of the time" + "".join(f", {f}" for f in files)
+        )
+        if result.output_error is not None:
+            text += f", NOT WRITTEN: {result.output_error}"
+    _print_unit_line(result, line, text)
+
+
+def _print_inspection_batch(summary: Any, as_json: bool) -> None:
+    from compass_studio.jobs.inspect_all import batch_json
+
+    line = batch_json(summary)
+    if as_json:
+        _emit_json(line)
+        return
+    print(
+        f"batch {line['batch']}: {line['units']} units, {line['flagged']} flagged, "
+        f"{line['clean']} clean, {line['failed']} failed",
+        flush=True,
+    )
 
 
 def _print_inspection(summary: Any, as_json: bool) -> None:

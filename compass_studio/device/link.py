@@ -367,6 +367,7 @@ async def _open_sim_tray(spec: LinkSpec) -> AsyncIterator[Link]:
             seed=spec.seed,
             nvm_dir=spec.nvm_dir,
             first_serial=spec.serial,
+            hard_iron_step=spec.hard_iron_step,
         )
     except (ValueError, KeyError) as exc:
         raise LinkError(f"emulated units: {exc}") from exc

@@ -1,6 +1,8 @@
 """The `inspect` job: magnetic interference over a whole session, for QA.
 
-Owns `InspectOptions`, `InspectSummary`, `run_inspect`, `summary_json()` and `write_segments_csv`.
+Owns `InspectOptions`, `InspectSummary`, `run_inspect`, `summary_json()` and `write_segments_csv`,
+and for `inspect --all` (`jobs/inspect_all.py`) `inspect_on_link` (one unit's live inspection on
+a link that is already open) and `write_outputs`.
 The samples come from a raw recording (read a chunk at a time; the samples are kept as float32,
 40 bytes each, for the one inspection at the end) or a live raw stream with the gyroscope on
 (`--sim`, `--hci`, the OS stack) for `duration_s`, with the unit's status read once a second.
@@ -21,9 +23,11 @@ calibration file or option. Live parts run on the CLI's one asyncio loop.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as dt
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -52,8 +56,12 @@ __all__ = [
     "SEGMENT_COLUMNS",
     "InspectOptions",
     "InspectSummary",
+    "LinkLostAtEnd",
+    "check_options",
+    "inspect_on_link",
     "run_inspect",
     "summary_json",
+    "write_outputs",
     "write_segments_csv",
 ]
 
@@ -130,6 +138,9 @@ class InspectSummary:
     csv_out: Path | None = None
     report: Path | None = None
     unit_flag_reads: int = 0
+    #: live only: the raw samples the session received and counted lost
+    received: int | None = None
+    lost: int | None = None
     #: the calibration used, as a file (None: the raw field) and the session's samples when the
     #: calibration is a fit of them (for the report's ellipsoid plots)
     calibration_file: Any = None
@@ -373,6 +384,69 @@ def _wmm_field(site: RecordingSite) -> float | None:
 
 async def _inspect_live(options: InspectOptions, spec: LinkSpec) -> InspectSummary:
     from compass_studio.device.link import open_link
+
+    async with open_link(spec) as link:
+        return await inspect_on_link(link, options)
+
+
+class LinkLostAtEnd(JobFailed):
+    """With `require_link_at_end`: the link was down when the inspection's time was over."""
+
+    def __init__(self, received: int, lost: int) -> None:
+        super().__init__("the link was lost and had not come back at the end")
+        self.received = received
+        self.lost = lost
+
+
+@dataclass(frozen=True)
+class _Capture:
+    """What one live session collected, for the inspection after it."""
+
+    samples: _Samples
+    flagged_reads: list[float]  # stream times of status reads with the unit's flag
+    started: dt.datetime
+    unit: Any  # FoundUnit
+    status: Any  # protocol.Status at the start
+    stored: Any  # protocol.Calibration | None: the unit's stored calibration (auto)
+    received: int
+    lost: int
+    link_down_at_end: bool
+
+
+async def inspect_on_link(
+    link: Any,
+    options: InspectOptions,
+    *,
+    connect_lock: asyncio.Lock | None = None,
+    require_link_at_end: bool = False,
+    on_serial: Callable[[int], None] | None = None,
+) -> InspectSummary:
+    """The live inspection of one unit (`options.address`, else the first found) on an open
+    link; the analysis after the stream runs on a worker thread (other units may stream on).
+
+    `connect_lock`: held while connecting (one connection at a time on a shared controller);
+    `on_serial`: told the unit's serial once its status is read; `require_link_at_end`: raise
+    `LinkLostAtEnd` instead of inspecting what arrived when the link is down at the end.
+    Raises the link's and session's errors; `run_ble` maps them."""
+    capture = await _capture(link, options, connect_lock, on_serial)
+    if require_link_at_end and capture.link_down_at_end:
+        raise LinkLostAtEnd(capture.received, capture.lost)
+    if capture.samples.count < 2:
+        raise JobFailed(
+            f"no raw samples arrived from {capture.unit.name} in {options.duration_s:g} s"
+        )
+    loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(
+        None, _inspect_capture, capture, options, link.spec.description
+    )
+
+
+async def _capture(
+    link: Any,
+    options: InspectOptions,
+    connect_lock: asyncio.Lock | None,
+    on_serial: Callable[[int], None] | None,
+) -> _Capture:
     from compass_studio.device.reader import StreamReader
     from compass_studio.device.session import SessionState, StreamConfig, StreamSession
     from protocol import Calibration, CalibrationState, StatusFlags
@@ -381,50 +455,64 @@ async def _inspect_live(options: InspectOptions, spec: LinkSpec) -> InspectSumma
     samples = _Samples()
     flagged_reads: list[float] = []  # stream times of status reads with the unit's flag
     started = dt.datetime.now(dt.UTC)
-    async with open_link(spec) as link:
-        session = StreamSession(link, capacity_s=max(30.0, 4 * FEED_PERIOD_S + 10))
-        try:
+    session_link = link if options.address is None else link.for_unit(options.address)
+    session = StreamSession(session_link, capacity_s=max(30.0, 4 * FEED_PERIOD_S + 10))
+    try:
+        async with connect_lock or contextlib.nullcontext():
             unit = await session.connect(options.address, timeout_s=options.timeout_s)
-            status = await session.read_status()
-            stored: Calibration | None = None
-            if options.calibration == "auto" and status.calibration_state in (
-                CalibrationState.STORED,
-                CalibrationState.STORED_AND_RUNTIME,
-            ):
-                stored = await session.client.read_calibration()
-            await session.start(StreamConfig(rate_hz=rate, raw=True, gyro_tilt=True))
-            loop = asyncio.get_running_loop()
-            t_end = loop.time() + options.duration_s
-            next_status = loop.time() + STATUS_PERIOD_S
-            reader = StreamReader(session)
-            last_t = 0.0
+        status = await session.read_status()
+        if on_serial is not None:
+            on_serial(status.serial)
+        stored: Calibration | None = None
+        if options.calibration == "auto" and status.calibration_state in (
+            CalibrationState.STORED,
+            CalibrationState.STORED_AND_RUNTIME,
+        ):
+            stored = await session.client.read_calibration()
+        await session.start(StreamConfig(rate_hz=rate, raw=True, gyro_tilt=True))
+        loop = asyncio.get_running_loop()
+        t_end = loop.time() + options.duration_s
+        next_status = loop.time() + STATUS_PERIOD_S
+        reader = StreamReader(session)
+        last_t = 0.0
 
-            def drain(*, final: bool = False) -> None:
-                nonlocal last_t
-                raw = reader.read(final=final).raw
-                if len(raw):
-                    samples.add(raw.t_s, raw.mag_ut, raw.accel_mps2, raw.gyro_radps)
-                    last_t = float(raw.t_s[-1])
+        def drain(*, final: bool = False) -> None:
+            nonlocal last_t
+            raw = reader.read(final=final).raw
+            if len(raw):
+                samples.add(raw.t_s, raw.mag_ut, raw.accel_mps2, raw.gyro_radps)
+                last_t = float(raw.t_s[-1])
 
-            while loop.time() < t_end:
-                await asyncio.sleep(FEED_PERIOD_S)
-                drain()
-                if loop.time() >= next_status and session.state is SessionState.STREAMING:
-                    next_status += STATUS_PERIOD_S
-                    read = await _status_or_none(session)
-                    if read is not None and read.flags & StatusFlags.INTERFERENCE:
-                        flagged_reads.append(last_t)
-            await session.stop_reconnecting()
-            if session.state is SessionState.STREAMING:
-                await session.stop()
-            await asyncio.sleep(0.1)
-            drain(final=True)
-        finally:
-            await session.close()
-    if samples.count < 2:
-        raise JobFailed(f"no raw samples arrived from {unit.name} in {options.duration_s:g} s")
+        while loop.time() < t_end:
+            await asyncio.sleep(FEED_PERIOD_S)
+            drain()
+            if loop.time() >= next_status and session.state is SessionState.STREAMING:
+                next_status += STATUS_PERIOD_S
+                read = await _status_or_none(session)
+                if read is not None and read.flags & StatusFlags.INTERFERENCE:
+                    flagged_reads.append(last_t)
+        link_down = bool(session.outages) and session.outages[-1][1] is None
+        await session.stop_reconnecting()
+        if session.state is SessionState.STREAMING:
+            await session.stop()
+        await asyncio.sleep(0.1)
+        drain(final=True)
+        stats = session.stats()
+    finally:
+        await session.close()
+    return _Capture(
+        samples, flagged_reads, started, unit, status, stored,
+        received=stats.raw_received, lost=stats.raw_lost, link_down_at_end=link_down,
+    )  # fmt: skip
+
+
+def _inspect_capture(
+    capture: _Capture, options: InspectOptions, link_description: str
+) -> InspectSummary:
+    """The inspection of a live session's samples (CPU only: a worker thread may run it)."""
+    samples, stored, unit, status = capture.samples, capture.stored, capture.unit, capture.status
     site = recording_site(
-        "the stream", {"start_time": started.isoformat()}, location=options.location
+        "the stream", {"start_time": capture.started.isoformat()}, location=options.location
     )
     t, mag, accel, _ = samples.arrays()
     if options.calibration != "auto":
@@ -437,9 +525,9 @@ async def _inspect_live(options: InspectOptions, spec: LinkSpec) -> InspectSumma
         )  # fmt: skip
     else:
         calibration = _fit_of_session(t, mag, accel, _wmm_field(site))
-    spans = [(max(float(t[0]), r - STATUS_PERIOD_S), r) for r in flagged_reads]
-    return _summarise(
-        source=f"{unit.name} ({unit.address}) on the {spec.description}",
+    spans = [(max(float(t[0]), r - STATUS_PERIOD_S), r) for r in capture.flagged_reads]
+    summary = _summarise(
+        source=f"{unit.name} ({unit.address}) on the {link_description}",
         samples=samples,
         calibration=calibration,
         site=site,
@@ -449,6 +537,7 @@ async def _inspect_live(options: InspectOptions, spec: LinkSpec) -> InspectSumma
         address=unit.address,
         unit_name=unit.name,
     )
+    return replace(summary, received=capture.received, lost=capture.lost)
 
 
 async def _status_or_none(session: Any) -> Any:
@@ -583,7 +672,8 @@ def write_segments_csv(path: Path, segments: tuple[HistorySegment, ...]) -> None
             handle.write("\n")
 
 
-def _check(options: InspectOptions) -> None:
+def check_options(options: InspectOptions) -> None:
+    """Every option of an inspection, before anything runs (BadInput)."""
     if options.input is None and options.link is None:
         raise BadInput("inspect needs --input REC.csv or a unit (--sim, --hci)")
     if options.input is None and not 1 <= options.rate_hz <= 200:
@@ -601,12 +691,18 @@ def _check(options: InspectOptions) -> None:
 
 async def run_inspect(options: InspectOptions) -> InspectSummary:
     """Inspect (see the module docstring for the outcomes)."""
-    _check(options)
+    check_options(options)
     if options.input is not None:
         summary = _inspect_recording(options, options.input)
     else:
         assert options.link is not None
         summary = await run_ble(_inspect_live(options, options.link), options.link)
+    return write_outputs(summary, options)
+
+
+def write_outputs(summary: InspectSummary, options: InspectOptions) -> InspectSummary:
+    """The segments' CSV and the QA report an inspection asked for (`JobFailed` when one
+    cannot be written); the summary names them."""
     if options.csv_out is not None:
         try:
             write_segments_csv(options.csv_out, summary.segments)

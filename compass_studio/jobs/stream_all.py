@@ -36,7 +36,7 @@ from compass_studio.jobs.stream import (
     StreamSummary,
     stream_on_link,
 )
-from compass_studio.jobs.tray import find_tray
+from compass_studio.jobs.tray import find_tray, unit_file_name
 from protocol.errors import ProtocolError
 
 __all__ = [
@@ -55,7 +55,7 @@ _UNIT_FAILURES = (SessionError, LinkError, BleakError, TimeoutError, ProtocolErr
 
 def stream_file_name(serial: int) -> str:
     """A unit's file in the `--out` directory: `stream-00000A11.csv`."""
-    return f"stream-{serial:08X}.csv"
+    return unit_file_name("stream", serial, ".csv")
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,12 @@
 """What the `--all` jobs share: the tray of units one adapter sees, and a batch's identity.
 
 Owns `find_tray()` (every unit advertising the compass service on one link, by address),
-`TRAY_SCAN_S` (how long a scan looks when the number of units is not known), `new_batch_id()`
-and `check_label()` (station, operator and batch names: printable, at most
-`LABEL_MAX_CHARS`). Connections are made one at a time (`CONNECT_LOCK` of each job: a
-controller creates one connection at a time), streams then run together on the CLI's one
-asyncio loop, one bleak client per unit.
+`TRAY_SCAN_S` (how long a scan looks when the number of units is not known), `unit_file_name()`
+(a unit's file in an output directory, named by its serial), `new_batch_id()` and
+`check_label()` (station, operator and batch names: printable, at most `LABEL_MAX_CHARS`).
+Connections are made one at a time (`CONNECT_LOCK` of each job: a controller creates one
+connection at a time), streams then run together on the CLI's one asyncio loop, one bleak
+client per unit.
 """
 
 from __future__ import annotations
@@ -16,7 +17,14 @@ import datetime as dt
 from compass_studio.device.link import FoundUnit, Link, LinkError
 from compass_studio.jobs.errors import BadInput
 
-__all__ = ["LABEL_MAX_CHARS", "TRAY_SCAN_S", "check_label", "find_tray", "new_batch_id"]
+__all__ = [
+    "LABEL_MAX_CHARS",
+    "TRAY_SCAN_S",
+    "check_label",
+    "find_tray",
+    "new_batch_id",
+    "unit_file_name",
+]
 
 #: With the number of units unknown (a real adapter, `--hci`), scan this long: a unit
 #: advertises every 50 ms (the emulator) to about 1 s (a slow real one).
@@ -47,6 +55,12 @@ async def find_tray(link: Link, *, expected: int | None, timeout_s: float) -> li
             f"{link.spec.description}"
         )
     return [found[address] for address in sorted(found)]
+
+
+def unit_file_name(job: str, serial: int, suffix: str) -> str:
+    """A unit's file in a tray job's output directory: its serial in 8 hex digits,
+    `unit_file_name("stream", 0x0A11, ".csv")` is `stream-00000A11.csv`."""
+    return f"{job}-{serial:08X}{suffix}"
 
 
 def new_batch_id(now: dt.datetime | None = None) -> str:
