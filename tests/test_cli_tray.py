@@ -3,10 +3,7 @@ subprocess, and the jobs in-process where a unit must drop out)."""
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import json
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +11,7 @@ import pytest
 
 from compass_studio.files.records import RecordStore
 from tests.support.cli import run_cli
+from tests.support.tray import tray_losing_a_unit
 
 SINGLE_UNIT_KEYS = {
     "verdict", "model", "fit_error_pct", "rms_uT", "gaps_pct", "variance_pct", "wobble_pct",
@@ -109,24 +107,6 @@ def test_bad_tray_arguments_are_bad_input(tmp_path: Path, args: list[str], messa
     assert message in line and proc.stdout == ""
 
 
-@contextlib.asynccontextmanager
-async def _tray_losing_a_unit(spec: Any, victim: int, after_s: float) -> AsyncIterator[Any]:
-    """The real tray link; `after_s` into it, unit `victim` is powered off for good."""
-    from compass_studio.device.link import open_link
-
-    async with open_link(spec) as link:
-
-        async def power_off() -> None:
-            await asyncio.sleep(after_s)
-            await link.emulated.peripherals[victim].close()
-
-        task = asyncio.get_running_loop().create_task(power_off())
-        try:
-            yield link
-        finally:
-            task.cancel()
-
-
 async def test_a_unit_that_drops_out_is_one_error_line_and_the_others_go_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -136,7 +116,7 @@ async def test_a_unit_that_drops_out_is_one_error_line_and_the_others_go_on(
 
     spec = LinkSpec(sim=True, scenario="figure-eight", units=3, link_interval_ms=7.5)
     monkeypatch.setattr(
-        calibrate_all, "open_link", lambda s: _tray_losing_a_unit(s, victim=1, after_s=4.0)
+        calibrate_all, "open_link", lambda s: tray_losing_a_unit(s, victim=1, after_s=4.0)
     )
     reported: list[Any] = []
     summary = await run_calibrate_all(
