@@ -180,3 +180,70 @@ async def test_a_unit_that_drops_out_is_one_error_line_and_the_others_go_on(
         "inspect-00000A11.csv",
         "inspect-00000A13.csv",
     ]
+
+
+async def test_a_file_that_cannot_be_written_keeps_every_line_and_fails_the_job(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from compass_studio.device.link import LinkSpec
+    from compass_studio.jobs import inspect_all
+    from compass_studio.jobs.errors import JobFailed
+    from compass_studio.jobs.inspect import InspectOptions
+    from compass_studio.jobs.inspect_all import InspectAllOptions, OutputsNotWritten
+
+    def disk_full(summary: Any, options: InspectOptions) -> Any:
+        raise JobFailed(f"cannot write {options.csv_out}: No space left on device")
+
+    monkeypatch.setattr(inspect_all, "write_outputs", disk_full)
+    spec = LinkSpec(sim=True, units=2)
+    reported: list[Any] = []
+    with pytest.raises(OutputsNotWritten, match="2 unit") as raised:
+        await inspect_all.run_inspect_all(
+            InspectAllOptions(
+                link=spec,
+                inspect=InspectOptions(link=spec, duration_s=2.0),
+                expected_units=2,
+                csv_dir=tmp_path,
+            ),
+            on_unit=reported.append,
+        )
+    assert raised.value.exit_code == 1
+    lines = [inspect_all.unit_json(u) for u in raised.value.summary.units]
+    assert len(reported) == 2 and len(lines) == 2
+    for line in lines:
+        assert line["verdict"] in ("clean", "flagged") and line["csv"] is None
+        assert "No space left on device" in line["output_error"]
+    assert inspect_all.batch_json(raised.value.summary)["failed"] == 0
+
+
+def test_inspect_all_over_hci_finds_every_unit_that_serve_offers(tmp_path: Path) -> None:
+    """A real adapter's case: the number of units is not known, one scan finds them."""
+    import subprocess
+    import sys
+
+    with subprocess.Popen(  # closes its pipe on the way out
+        [sys.executable, "-m", "firmware_sim", "serve", "--hci", "tcp-server:127.0.0.1:0",
+         "--units", "2", "--seed", "5", "--interval-ms", "7.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    ) as serve:  # fmt: skip
+        try:
+            assert serve.stdout is not None
+            line = serve.stdout.readline().strip()
+            assert line.startswith("listening on tcp-server:"), line
+            moniker = line.replace("listening on tcp-server:", "tcp-client:")
+            proc, _ = run_cli(
+                "inspect", "--all", "--hci", moniker, "--duration", "3", "--csv", tmp_path,
+                "--json", timeout_s=180,
+            )  # fmt: skip
+        finally:
+            serve.terminate()
+            serve.wait(timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    *units, batch = _lines(proc.stdout)
+    assert sorted(u["serial"] for u in units) == SERIALS[:2]
+    assert all(set(u) >= UNIT_KEYS and "error" not in u for u in units)
+    assert batch["units"] == 2 and batch["failed"] == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "inspect-00000A11.csv",
+        "inspect-00000A12.csv",
+    ]
