@@ -553,6 +553,105 @@ def signal_cases(tmp: Path, _rec: Path) -> Group:
     return g
 
 
+#: The tray commands' bad input (exit 2) and no unit (exit 1): D is a fresh directory, IN the
+#: recording (a file where a directory is needed), PORT a closed port.
+TRAY_ARGUMENTS: dict[str, tuple[list[str], int]] = {
+    "calibrate --units 0": (["calibrate", "--all", "--sim", "--units", "0"], 2),
+    "stream --units without --all": (
+        ["stream", "--sim", "--units", "2", "--rate", "50", "--out", "D/x.csv"],
+        2,
+    ),
+    "inspect --units without --all": (["inspect", "--sim", "--units", "2"], 2),
+    "inspect --units over --hci": (
+        ["inspect", "--all", "--units", "2", "--hci", "tcp-client:127.0.0.1:PORT"],
+        2,
+    ),
+    "calibrate --all --address": (
+        ["calibrate", "--all", "--sim", "--address", "11:22:33:44:55:66"],
+        2,
+    ),
+    "inspect --all --address": (["inspect", "--all", "--sim", "--address", "11:22:33:44:55:66"], 2),
+    "calibrate --batch without --all": (["calibrate", "--sim", "--batch", "b"], 2),
+    "inspect --batch without --all": (["inspect", "--sim", "--batch", "b"], 2),
+    "calibrate --all --operator blank": (["calibrate", "--all", "--sim", "--operator", " "], 2),
+    "inspect --all --calibration FILE": (["inspect", "--all", "--sim", "--calibration", "IN"], 2),
+    "stream --all --out missing directory": (
+        ["stream", "--all", "--sim", "--rate", "50", "--out", "D/none"],
+        2,
+    ),
+    "stream --all --out a file": (["stream", "--all", "--sim", "--rate", "50", "--out", "IN"], 2),
+    "inspect --all --csv a file": (["inspect", "--all", "--sim", "--csv", "IN"], 2),
+    "inspect --all --report a file": (["inspect", "--all", "--sim", "--report", "IN"], 2),
+    "inspect --all --csv in a missing directory": (
+        ["inspect", "--all", "--sim", "--csv", "D/none/csv"],
+        2,
+    ),
+    "inspect --all --csv and --report one directory": (
+        ["inspect", "--all", "--sim", "--csv", "D/r", "--report", "D/r"],
+        2,
+    ),
+    "calibrate --all, no unit": (
+        ["calibrate", "--all", "--hci", "tcp-client:127.0.0.1:PORT", "--duration", "2"],
+        1,
+    ),
+    "stream --all, no unit": (
+        ["stream", "--all", "--hci", "tcp-client:127.0.0.1:PORT", "--rate", "50", "--out", "D"],
+        1,
+    ),
+    "inspect --all, no unit": (
+        ["inspect", "--all", "--hci", "tcp-client:127.0.0.1:PORT", "--csv", "D/new"],
+        1,
+    ),
+}
+
+
+def _tray_argument(arg: str, *, rec: Path, directory: Path, port: str) -> str:
+    if arg == "IN":
+        return str(rec)
+    if arg == "D" or arg.startswith("D/"):
+        return str(directory) + arg[1:]
+    return arg.replace("PORT", port)
+
+
+def tray_cases(tmp: Path, rec: Path) -> Group:
+    g = Group(
+        "the tray commands (`calibrate`, `stream`, `inspect --all`): bad arguments, a file "
+        "where a directory is needed, no unit, a read-only or full output directory",
+        "nothing (no directory, file or temporary file left; with a full file system every "
+        "unit's line is still printed)",
+        "compass-studio inspect --all --sim --units 2 --report FULL_DIR --json",
+    )
+    env = {"COMPASS_STUDIO_RECORDS_URL": f"sqlite:///{tmp / 'tray.sqlite3'}"}
+    port = str(free_port())
+    for name, (args, status) in TRAY_ARGUMENTS.items():
+        d = tmp / "tray" / name.replace(" ", "_")
+        d.mkdir(parents=True)
+        full = [_tray_argument(a, rec=rec, directory=d, port=port) for a in args]
+        ok, detail = one_line(run(*full, "--json", env=env), status)
+        g.check(name, ok and leftovers(d, set()) == [], detail)
+    sim = ["--all", "--sim", "--units", "2", "--duration", "2", "--json"]
+    outputs = {
+        "stream": ["stream", "--rate", "50", *sim, "--out"],
+        "inspect --csv": ["inspect", *sim, "--csv"],
+        "inspect --report": ["inspect", *sim, "--report"],
+    }
+    for name, args in outputs.items():
+        with read_only(tmp / "tray" / f"ro-{name.replace(' ', '_')}") as ro:
+            ok, detail = one_line(run(*args, ro), 2)
+            g.check(f"{name} read-only directory", ok and not any(ro.iterdir()), detail)
+        if name == "inspect --csv":
+            continue  # a clean unit's segments CSV is its header: it fits in any limit
+        full_dir = tmp / "tray" / f"full-{name.replace(' ', '_')}"
+        full_dir.mkdir()
+        proc = run(*args, full_dir, preexec=size_limit(256))
+        ok, detail = one_line(proc, 1)
+        lines = [json.loads(line) for line in proc.stdout.splitlines()]
+        every_unit = len(lines) == 3 and "batch" not in lines[0] and "units" in lines[-1]
+        g.check(f"{name} full file system", ok and every_unit and leftovers(full_dir, set()) == [],
+                f"{detail}, {len(lines)} lines, left {leftovers(full_dir, set())}")  # fmt: skip
+    return g
+
+
 GROUPS: dict[str, Callable[[Path, Path], Group]] = {
     "same-file": same_file_cases,
     "arguments": argument_cases,
@@ -563,6 +662,7 @@ GROUPS: dict[str, Callable[[Path, Path], Group]] = {
     "concurrency": concurrency_cases,
     "link": link_cases,
     "signals": signal_cases,
+    "tray": tray_cases,
 }
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -143,6 +144,8 @@ def _check(options: StreamAllOptions) -> None:
     directory = options.stream.out
     if not directory.is_dir():
         raise BadInput(f"--out {directory}: with --all, --out names an existing directory")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise BadInput(f"--out {directory}: directory is not writable")
 
 
 async def run_stream_all(
