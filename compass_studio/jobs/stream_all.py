@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -36,7 +37,7 @@ from compass_studio.jobs.stream import (
     StreamSummary,
     stream_on_link,
 )
-from compass_studio.jobs.tray import find_tray
+from compass_studio.jobs.tray import find_tray, unit_file_name
 from protocol.errors import ProtocolError
 
 __all__ = [
@@ -55,7 +56,7 @@ _UNIT_FAILURES = (SessionError, LinkError, BleakError, TimeoutError, ProtocolErr
 
 def stream_file_name(serial: int) -> str:
     """A unit's file in the `--out` directory: `stream-00000A11.csv`."""
-    return f"stream-{serial:08X}.csv"
+    return unit_file_name("stream", serial, ".csv")
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,8 @@ def _check(options: StreamAllOptions) -> None:
     directory = options.stream.out
     if not directory.is_dir():
         raise BadInput(f"--out {directory}: with --all, --out names an existing directory")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise BadInput(f"--out {directory}: directory is not writable")
 
 
 async def run_stream_all(
