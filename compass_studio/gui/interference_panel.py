@@ -19,6 +19,9 @@ from compass_studio.device.livedata import peak_decimate
 from compass_studio.gui import theme
 
 MAX_SEGMENTS_SHOWN = 12
+DIP_TITLE = "Dip angle (field below horizontal)"
+#: the dip needs gravity alone on the accelerometer: while the unit moves there is none to plot
+DIP_TITLE_MOVING = DIP_TITLE + ": measured only while the unit is still, not in this window"
 
 
 #: points per curve drawn at most (display only)
@@ -38,9 +41,8 @@ class InterferencePanel(QWidget):
         self.graphics = pg.GraphicsLayoutWidget()
         self.field_plot = self.graphics.addPlot(row=0, col=0, title="Field magnitude |Bc|")
         theme.style_plot(self.field_plot, "|B|", "µT", "time", "s")
-        self.dip_plot = self.graphics.addPlot(
-            row=1, col=0, title="Dip angle (field below horizontal)"
-        )
+        self.dip_plot = self.graphics.addPlot(row=1, col=0, title=DIP_TITLE)
+        self._dip_title = DIP_TITLE
         theme.style_plot(self.dip_plot, "dip", "°", "time", "s")
         self.dip_plot.setXLink(self.field_plot)
         self.spectrum_plot = self.graphics.addPlot(row=2, col=0, title="Spectrum of |B|")
@@ -97,6 +99,7 @@ class InterferencePanel(QWidget):
         dip = report.dip_deg
         finite = np.isfinite(dip)
         self.dip_curve.setData(*peak_decimate(t[finite], dip[finite], MAX_DISPLAY_POINTS))
+        self._set_dip_title(DIP_TITLE if finite.any() else DIP_TITLE_MOVING)
         exp_b = report.expected_field_ut
         self.field_expected.setValue(exp_b)
         self.band_hi.setValue(exp_b + FIELD_TOLERANCE_UT)
@@ -168,8 +171,18 @@ class InterferencePanel(QWidget):
             f"(±{FIELD_TOLERANCE_UT:g} µT){dip_text} (±{DIP_TOLERANCE_DEG:g}°); {peak}</span>"
         )
 
+    def _set_dip_title(self, title: str) -> None:
+        if title != self._dip_title:  # a title change relays the plot out: only on change
+            self._dip_title = title
+            self.dip_plot.setTitle(title)
+
+    @property
+    def dip_title(self) -> str:
+        return self._dip_title
+
     def clear(self) -> None:
         self.report = None
+        self._set_dip_title(DIP_TITLE)
         for curve in (self.field_curve, self.dip_curve, self.spectrum_curve):
             curve.setData([], [])
         for a, b in self._regions:

@@ -1,5 +1,6 @@
 """The cheap paint paths draw what the expensive ones did: the ellipsoid view's point clouds, the
-compass rose's cached scale, the plots' cached axes (real widgets, rendered offscreen)."""
+compass rose's cached scale, the plots' cached axes; and an empty plot says why (real widgets,
+rendered offscreen)."""
 
 from __future__ import annotations
 
@@ -79,3 +80,21 @@ def test_styled_plots_cache_their_axes() -> None:
     theme.style_plot(plot, "heading", "°", "time", "s")
     for name in ("left", "bottom"):
         assert plot.getAxis(name).cacheMode() is QGraphicsItem.CacheMode.DeviceCoordinateCache
+
+
+def test_interference_panel_says_why_the_dip_plot_is_empty_while_the_unit_moves() -> None:
+    from compass_studio.calibration import inspect_interference
+    from compass_studio.gui.interference_panel import DIP_TITLE, DIP_TITLE_MOVING, InterferencePanel
+
+    _app()
+    panel = InterferencePanel()
+    t = np.arange(200) / 50.0
+    mag = np.tile([20.0, 0.0, 48.0], (200, 1))  # 52 uT, dip about 67 deg
+    still = np.tile([0.0, 0.0, -9.80665], (200, 1))
+    panel.refresh(inspect_interference(t, mag, still))
+    assert panel.dip_title == DIP_TITLE
+    shaken = still + np.column_stack((6.0 * np.sin(7.0 * t), np.zeros(200), np.zeros(200)))
+    panel.refresh(inspect_interference(t, mag, shaken))
+    assert panel.dip_title == DIP_TITLE_MOVING
+    panel.clear()
+    assert panel.dip_title == DIP_TITLE
