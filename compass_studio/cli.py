@@ -20,7 +20,7 @@ import logging
 import math
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -518,12 +518,12 @@ def cmd_stream_all(args: argparse.Namespace) -> int:
         expected_units=spec.units if args.sim else None,
     )
     stop = StopRequest()
-    try:
-        summary = asyncio.run(_stream_all_with_signals(options, stop, args.json))
-    except NoUnitStreamed as exc:
-        _print_tray_streams(exc.summary, args.json)
-        raise
-    _print_tray_streams(summary, args.json)
+    summary = _run_tray(
+        _stream_all_with_signals(options, stop, args.json),
+        (NoUnitStreamed,),
+        _print_tray_streams,
+        args.json,
+    )
     if summary.stopped_by is not None:
         _fail(f"stopped by {summary.stopped_by}", _status(summary.stopped_by), prefix="")
     return EXIT_OK
@@ -532,26 +532,59 @@ def cmd_stream_all(args: argparse.Namespace) -> int:
 def _print_unit_stream(result: Any, as_json: bool) -> None:
     from compass_studio.jobs.stream_all import unit_json
 
-    line = unit_json(result)
-    if as_json:
-        _emit_json(line)
-        return
-    text = f"FAILED: {result.error}" if result.error else f"{line['out']}"
-    _print_unit_line(result, line, text)
+    _print_tray_unit(result, unit_json(result), as_json, lambda line: f"{line['out']}")
 
 
 def _print_tray_streams(summary: Any, as_json: bool) -> None:
     from compass_studio.jobs.stream_all import batch_json
 
-    line = batch_json(summary)
+    _print_tray_line(
+        batch_json(summary),
+        as_json,
+        "{units} units: received {received}, lost {lost}, {failed} failed",
+    )
+
+
+def _print_tray_unit(
+    result: Any, line: dict[str, Any], as_json: bool, describe: Callable[[dict[str, Any]], str]
+) -> None:
+    """A tray job's unit as it finishes: its JSON line, or one tab-separated line (name,
+    address, serial, `FAILED: why` or what `describe(line)` says, counts)."""
     if as_json:
         _emit_json(line)
         return
+    text = f"FAILED: {result.error}" if result.error is not None else describe(line)
+    serial = "-" if line["serial"] is None else f"0x{line['serial']:08X}"
     print(
-        f"{line['units']} units: received {line['received']}, lost {line['lost']}, "
-        f"{line['failed']} failed",
+        f"{result.name}\t{result.address}\t{serial}\t{text}\t"
+        f"received {line['received']}, lost {line['lost']}",
         flush=True,
     )
+
+
+def _print_tray_line(line: dict[str, Any], as_json: bool, template: str) -> None:
+    """A tray job's last line: the JSON object, or `template` filled from it."""
+    if as_json:
+        _emit_json(line)
+    else:
+        print(template.format(**line), flush=True)
+
+
+def _run_tray(
+    job: Coroutine[Any, Any, Any],
+    failures: tuple[type[Exception], ...],
+    print_last: Callable[[Any, bool], None],
+    as_json: bool,
+) -> Any:
+    """Run a tray job whose units print themselves as they finish, then its last line (also
+    when it fails with a summary: the units reported so far stay reported)."""
+    try:
+        summary = asyncio.run(job)
+    except failures as exc:
+        print_last(getattr(exc, "summary"), as_json)  # noqa: B009 (every failure has one)
+        raise
+    print_last(summary, as_json)
+    return summary
 
 
 def _status(signal_name: str) -> int:
@@ -722,57 +755,36 @@ def cmd_calibrate_all(args: argparse.Namespace) -> int:
         operator=args.operator,
         batch=args.batch,
     )
-    try:
-        summary = asyncio.run(
-            run_calibrate_all(options, on_unit=lambda r: _print_unit(r, args.json))
-        )
-    except (NoUnitFinished, RecordsNotStored) as exc:
-        _print_batch(exc.summary, args.json)
-        raise
-    _print_batch(summary, args.json)
+    _run_tray(
+        run_calibrate_all(options, on_unit=lambda r: _print_unit(r, args.json)),
+        (NoUnitFinished, RecordsNotStored),
+        _print_batch,
+        args.json,
+    )
     return EXIT_OK
 
 
 def _print_unit(result: Any, as_json: bool) -> None:
     from compass_studio.jobs.calibrate_all import unit_json
 
-    line = unit_json(result)
-    if as_json:
-        _emit_json(line)
-        return
-    if result.error is not None:
-        text = f"FAILED: {result.error}"
-    else:
+    def describe(line: dict[str, Any]) -> str:
         written = "written" if line["written"] else "not written"
-        text = (
+        return (
             f"{line['verdict']}, heading error {_fmt(line['predicted_heading_error_deg'])} deg, "
             f"{written}"
         )
-    _print_unit_line(result, line, text)
 
-
-def _print_unit_line(result: Any, line: dict[str, Any], text: str) -> None:
-    """One tab-separated line of a tray job's unit: name, address, serial, outcome, counts."""
-    serial = "-" if line["serial"] is None else f"0x{line['serial']:08X}"
-    print(
-        f"{result.name}\t{result.address}\t{serial}\t{text}\t"
-        f"received {line['received']}, lost {line['lost']}",
-        flush=True,
-    )
+    _print_tray_unit(result, unit_json(result), as_json, describe)
 
 
 def _print_batch(summary: Any, as_json: bool) -> None:
     from compass_studio.jobs.calibrate_all import batch_json
 
-    line = batch_json(summary)
-    if as_json:
-        _emit_json(line)
-        return
-    print(
-        f"batch {line['batch']}: {line['units']} units, {line['good']} good, "
-        f"{line['acceptable']} acceptable, {line['poor']} poor, {line['refused']} refused, "
-        f"{line['written']} written, {line['failed']} failed",
-        flush=True,
+    _print_tray_line(
+        batch_json(summary),
+        as_json,
+        "batch {batch}: {units} units, {good} good, {acceptable} acceptable, {poor} poor, "
+        "{refused} refused, {written} written, {failed} failed",
     )
 
 
@@ -961,27 +973,19 @@ def cmd_inspect_all(args: argparse.Namespace) -> int:
         report_dir=args.report,
         batch=args.batch,
     )
-    try:
-        summary = asyncio.run(
-            run_inspect_all(options, on_unit=lambda r: _print_unit_inspection(r, args.json))
-        )
-    except (NoUnitInspected, OutputsNotWritten) as exc:
-        _print_inspection_batch(exc.summary, args.json)
-        raise
-    _print_inspection_batch(summary, args.json)
+    _run_tray(
+        run_inspect_all(options, on_unit=lambda r: _print_unit_inspection(r, args.json)),
+        (NoUnitInspected, OutputsNotWritten),
+        _print_inspection_batch,
+        args.json,
+    )
     return EXIT_OK
 
 
 def _print_unit_inspection(result: Any, as_json: bool) -> None:
     from compass_studio.jobs.inspect_all import unit_json
 
-    line = unit_json(result)
-    if as_json:
-        _emit_json(line)
-        return
-    if result.error is not None:
-        text = f"FAILED: {result.error}"
-    else:
+    def describe(line: dict[str, Any]) -> str:
         files = [f for f in (line["csv"], line["report"]) if f is not None]
         text = (
             f"{line['verdict']}, {len(line['segments'])} segments, "
@@ -989,20 +993,18 @@ def _print_unit_inspection(result: Any, as_json: bool) -> None:
         )
         if result.output_error is not None:
             text += f", NOT WRITTEN: {result.output_error}"
-    _print_unit_line(result, line, text)
+        return text
+
+    _print_tray_unit(result, unit_json(result), as_json, describe)
 
 
 def _print_inspection_batch(summary: Any, as_json: bool) -> None:
     from compass_studio.jobs.inspect_all import batch_json
 
-    line = batch_json(summary)
-    if as_json:
-        _emit_json(line)
-        return
-    print(
-        f"batch {line['batch']}: {line['units']} units, {line['flagged']} flagged, "
-        f"{line['clean']} clean, {line['failed']} failed",
-        flush=True,
+    _print_tray_line(
+        batch_json(summary),
+        as_json,
+        "batch {batch}: {units} units, {flagged} flagged, {clean} clean, {failed} failed",
     )
 
 
