@@ -8,7 +8,7 @@ Per sample: the calibrated field ``Bc = W^-1 (Br - V)``, its magnitude and, wher
 still, the dip angle (angle of the field below the horizontal, from gravity). Both are smoothed
 with a running median (`smooth_s`, 0.2 s) so single noisy samples are not flagged. A sample is
 flagged when |B| deviates from the expected intensity by more than `field_tolerance_ut`
-(FIELD_TOLERANCE_UT, 1.5 uT; the Oloni noise is ~0.35 uT per axis) or the dip by more than
+(FIELD_TOLERANCE_UT, 2 uT; the Oloni noise is ~0.35 uT per axis) or the dip by more than
 `dip_tolerance_deg` (DIP_TOLERANCE_DEG, 3 deg). Flagged runs closer than `merge_gap_s` merge;
 runs shorter than `min_duration_s` are dropped. Expected values: the arguments, else the
 calibration's field B and the recording's median dip.
@@ -37,8 +37,12 @@ from protocol import STANDARD_GRAVITY_MPS2
 
 BoolArray = npt.NDArray[np.bool_]
 
-#: |B| further than this from the expected intensity is interference (uT)
-FIELD_TOLERANCE_UT = 1.5
+#: |B| further than this from the expected intensity is interference (uT), in the studio and in
+#: `inspect` alike. The contract is for external fields of 3 uT or more; 2 uT leaves room for
+#: a field at an angle to the Earth's (only its projection changes |B|) while the flagged time
+#: stays inside such events (a 1.5 uT limit also flags the weak tails of a passing magnet:
+#: measured on magnet-approach, 80 % against 93 % of flagged time inside the events).
+FIELD_TOLERANCE_UT = 2.0
 #: dip further than this from the expected inclination is interference (deg)
 DIP_TOLERANCE_DEG = 3.0
 

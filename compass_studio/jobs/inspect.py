@@ -37,6 +37,7 @@ import numpy.typing as npt
 
 from compass_studio.calibration.interference import (
     DIP_TOLERANCE_DEG,
+    FIELD_TOLERANCE_UT,
     CalibrationLike,
     inspect_interference,
 )
@@ -73,12 +74,6 @@ FloatArray = npt.NDArray[np.float64]
 SEGMENT_COLUMNS = ("start_s", "end_s", "field_dev_uT_max", "dip_dev_deg_max", "kind")
 #: At most this many points of |B| and dip are kept for the report's plots.
 TRACE_POINTS = 4000
-#: |B| off the unit's own field by more than this is flagged (uT). The contract is for external
-#: fields of 3 uT or more; 2 uT leaves room for a field at an angle to the Earth's (only its
-#: projection changes |B|) while the flagged time stays inside such events (a 1.5 uT limit
-#: also flags the weak tails of a passing magnet: measured on magnet-approach, 80 % against
-#: 93 % of flagged time inside the events).
-FIELD_TOLERANCE_UT = 2.0
 FEED_PERIOD_S = 0.25
 STATUS_PERIOD_S = 1.0
 
