@@ -22,13 +22,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from firmware_sim import FIRST_SERIAL
 from firmware_sim.side_channel import SideChannelReader
 
 log = logging.getLogger(__name__)
 _emulator_log = logging.getLogger(f"{__name__}.emulator")
 
-#: The serial `serve` gives its first unit (then 0x0A12, ...).
-FIRST_SERIAL = 0x0A11
 DEFAULT_SCENARIO = "static-flat"
 #: The side channel is rotated at this size (two segments kept), so it stays bounded (it grows
 #: about 9 MB an hour while streaming).

@@ -39,6 +39,7 @@ from bleak.backends.scanner import AdvertisementData
 from bleak.exc import BleakError
 
 from compass_studio.files.paths import user_data_dir
+from firmware_sim import FIRST_SERIAL
 from protocol.gatt import SERVICE_UUID
 
 log = logging.getLogger(__name__)
@@ -46,8 +47,6 @@ log = logging.getLogger(__name__)
 DEFAULT_SIM_SCENARIO = "static-flat"
 #: Environment variable that overrides `default_sim_nvm_dir()` (tests point it at a temp dir).
 SIM_NVM_DIR_ENV = "COMPASS_STUDIO_EMULATOR_DIR"
-#: The emulated unit's serial: the first `firmware_sim.hosting.FIRST_SERIAL` (a test checks).
-_FIRST_SERIAL = 0x0A11
 
 
 def sim_scenarios() -> tuple[str, ...]:
@@ -108,7 +107,7 @@ class LinkSpec:
     scenario: str | None = None
     seed: int = 0
     link_interval_ms: float | None = None
-    serial: int = _FIRST_SERIAL
+    serial: int = FIRST_SERIAL
     #: sim only: run the emulated unit in a second process, reached over TCP HCI
     sim_process: bool = False
     #: sim only: directory of the emulated unit's NVM file; None = volatile (in memory)

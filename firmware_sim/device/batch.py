@@ -1,6 +1,6 @@
 """A tray of emulated units: K units with consecutive serials, each its own board and motion.
 
-Owns `FIRST_SERIAL`, `unit_seed()` and `batch_units()`, the one place that decides how the
+Owns `unit_seed()` and `batch_units()`, the one place that decides how the
 units of a batch differ: unit i (serial FIRST_SERIAL + i) gets seed `seed + i`, and the seed
 draws both its board (`BoardDistortion.for_unit`: hard and soft iron, radio interference, gyro
 bias) and its motion's random parameters (`scenarios.make_scenario`) and noise, so no two units
@@ -13,13 +13,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from firmware_sim import FIRST_SERIAL
 from firmware_sim.device.nvm import nvm_file_name
 from firmware_sim.device.unit import EmulatedUnit
 
 __all__ = ["FIRST_SERIAL", "batch_units", "unit_seed"]
-
-#: The serial of a tray's first unit (`Oloni-0A11`); the others follow it.
-FIRST_SERIAL = 0x0A11
 
 
 def unit_seed(seed: int, index: int) -> int:
