@@ -694,7 +694,11 @@ def _calibrate_from_file(args: argparse.Namespace) -> int:
         raise BadInput("--from CAL.json writes that file's calibration: no --out or --report")
     load_saved(args.from_file)  # a bad file is bad input before anything connects
     options = WriteSavedOptions(
-        link=_link(args), path=args.from_file, address=args.address, timeout_s=args.timeout
+        link=_link(args),
+        path=args.from_file,
+        address=args.address,
+        timeout_s=args.timeout,
+        records_url=args.records,
     )
     try:
         summary = asyncio.run(run_write_saved(options))
@@ -727,6 +731,8 @@ def _print_write_saved(summary: Any, as_json: bool) -> None:
     for name, ok, message in summary.write_steps:
         lines.append(f"write-back      {name}: {'ok' if ok else 'FAILED'}: {message}")
     lines.append(f"written         {'yes' if summary.written else 'no'}")
+    if summary.record_id is not None:
+        lines.append(f"record          #{summary.record_id}")
     sys.stdout.write("\n".join(lines) + "\n")
     sys.stdout.flush()
 

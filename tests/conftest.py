@@ -5,14 +5,25 @@
 Skipped tests are reported as skipped with the reason, never counted as passed.
 
 Every test has a deadline (`timeout` in pyproject.toml, pytest-timeout); the GUI tests under
-qasync get the watchdog of tests/support/timeouts.py, loaded here.
+qasync get the watchdog of tests/support/timeouts.py, loaded here. Every test has its own
+calibration-record store (a job run without `--records` stores its record there, never in the
+user's data directory).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from pathlib import Path
+
 import pytest
 
 pytest_plugins = ["tests.support.timeouts"]
+
+
+@pytest.fixture(autouse=True)
+def _private_record_store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    monkeypatch.setenv("COMPASS_STUDIO_RECORDS_URL", f"sqlite:///{tmp_path / 'records.sqlite3'}")
+    yield
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

@@ -153,3 +153,40 @@ def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
+
+
+def test_every_write_back_is_on_record_and_a_refused_file_is_not(
+    saved: Path, tmp_path: Path
+) -> None:
+    from compass_studio.files.records import RecordStore
+
+    url = f"sqlite:///{tmp_path / 'line.db'}"
+    proc, _ = run_cli("calibrate", "--from", saved, "--write", "--sim", "--records", url)
+    assert proc.returncode == 0, proc.stderr
+    cal = calfile.load(saved)
+    with RecordStore(url) as store:
+        (record,) = store.list()
+    assert f"record          #{record.id}" in proc.stdout
+    assert record.written is True and record.serial == EMULATED_SERIAL
+    assert record.offset_ut == pytest.approx(cal.offset_ut)
+    assert record.verdict == cal.quality["verdict"] and record.model == int(cal.model)
+    assert record.predicted_heading_error_deg == cal.quality["predicted_heading_error_deg"]
+    assert str(saved) in (record.source or "")
+    doc = json.loads(saved.read_text())
+    doc["unit"]["serial"] = 0x1234
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(doc))
+    proc, _ = run_cli("calibrate", "--from", other, "--write", "--sim", "--records", url)
+    assert proc.returncode == 1
+    with RecordStore(url) as store:
+        assert len(store.list()) == 1  # nothing was written to the unit: nothing to record
+
+
+def test_an_unusable_store_stops_before_the_unit_is_touched(saved: Path) -> None:
+    dead = "postgresql+psycopg2://nobody@127.0.0.1:1/none"
+    proc, _ = run_cli("calibrate", "--from", saved, "--write", "--sim", "--records", dead)
+    assert proc.returncode == 1
+    assert "write-back" not in proc.stdout  # no step ran
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    proc, _ = run_cli("calibrate", "--from", saved, "--write", "--sim", "--records", "nonsense")
+    assert proc.returncode == 2, proc.stderr

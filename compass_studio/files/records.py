@@ -32,6 +32,7 @@ from typing import IO, Any, TypeVar
 import sqlalchemy as sa
 
 from compass_studio.calibration.model import RECORDED_FIGURES, Matrix3, QualityReport, Vector3
+from compass_studio.files.calfile import CalibrationFile
 from compass_studio.files.paths import user_data_dir
 from compass_studio.files.recording import atomic_open
 
@@ -178,6 +179,50 @@ def record_from_report(
         station=station,
         operator=operator,
         batch=batch,
+        sensor="mag",
+        **figures,
+    )
+
+
+def record_from_file(
+    cal: CalibrationFile,
+    *,
+    serial: int | None,
+    firmware: str | None,
+    written: bool,
+    source: str,
+    created: dt.datetime | None = None,
+) -> CalibrationRecord:
+    """A record of a saved calibration file written to a unit (`calibrate --from`): the file's
+    coefficients and the figures it carries (None where it carries none), the unit's identity,
+    and whether the unit confirmed it."""
+    q = cal.quality
+
+    def number(name: str) -> float | None:
+        value = q.get(name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return None
+        return _finite(float(value))
+
+    figures: dict[str, Any] = {name: number(name) for name in RECORDED_FIGURES}
+    figures.update(field_ut=_finite(cal.field_ut), fit_error_pct=_finite(cal.fit_error_pct))
+    verdict, reasons, count = q.get("verdict"), q.get("reasons"), q.get("sample_count")
+    where = cal.location or {}
+    return CalibrationRecord(
+        serial=serial,
+        firmware=firmware,
+        created=created or dt.datetime.now(dt.UTC),
+        model=int(cal.model),
+        offset_ut=cal.offset_ut,
+        soft_iron_inverse=cal.soft_iron_inverse,
+        sample_count=count if isinstance(count, int) and not isinstance(count, bool) else 0,
+        verdict=verdict if isinstance(verdict, str) else "unknown",
+        reasons=reasons if isinstance(reasons, str) else "",
+        written=written,
+        source=source,
+        lat_deg=where.get("lat_deg"),
+        lon_deg=where.get("lon_deg"),
+        alt_km=where.get("alt_km"),
         sensor="mag",
         **figures,
     )

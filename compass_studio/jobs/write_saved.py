@@ -4,14 +4,16 @@ Owns `WriteSavedOptions`, `WriteSavedSummary`, `WriteNotConfirmed` and `run_writ
 and check the file (`files.calfile`, as a unit would take it: a bad file is `BadInput` before
 anything connects), connect, read the unit's status, refuse a file made for another unit
 (its `unit.serial` differs from the unit's), then the usual write-back (`device.writeback`:
-write, read back, compare, commit, status) with every step kept. `summary_json()` is the
-`--json` object: the keys of `calibrate --json` (the figures the file carries, null where it
-carries none) with `written`.
+write, read back, compare, commit, status) with every step kept. Once the write-back ran, the
+attempt is stored as a calibration record (`files.records.record_from_file`: the file's
+figures, the unit, confirmed or not), so the records say what each unit runs.
+`summary_json()` is the `--json` object: the keys of `calibrate --json` (the figures the file
+carries, null where it carries none) with `written`.
 
 Outcomes: the summary when the unit confirmed the calibration (read back equal, committed,
-stored in NVM); `WriteNotConfirmed` (exit 1, carrying the summary) when it did not;
-`JobFailed` when no unit could be reached; `BadInput` for a bad file. Runs on the CLI's one
-asyncio loop.
+stored in NVM) and the record was stored; `WriteNotConfirmed` (exit 1, carrying the summary)
+when the unit did not confirm it or the record could not be stored; `JobFailed` when no unit
+could be reached; `BadInput` for a bad file. Runs on the CLI's one asyncio loop.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from compass_studio.device.link import LinkSpec
 from compass_studio.files import calfile
 from compass_studio.jobs.common import run_ble
 from compass_studio.jobs.errors import BadInput, JobFailed
+
+if TYPE_CHECKING:
+    from compass_studio.files.records import RecordStore
 
 __all__ = [
     "WriteNotConfirmed",
@@ -42,6 +47,7 @@ class WriteSavedOptions:
     path: Path
     address: str | None = None
     timeout_s: float = 10.0
+    records_url: str | None = None  # None: the default store (files.records.default_url)
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,8 @@ class WriteSavedSummary:
     write_steps: tuple[tuple[str, bool, str], ...] = ()
     #: why nothing was written before the write-back began (e.g. another unit's file)
     refused: str | None = None
+    record_id: int | None = None  # the stored record of the attempt
+    record_error: str | None = None  # why it could not be stored
 
 
 class WriteNotConfirmed(JobFailed):
@@ -62,7 +70,13 @@ class WriteNotConfirmed(JobFailed):
     def __init__(self, summary: WriteSavedSummary) -> None:
         failed = [m for name, ok, m in summary.write_steps if not ok]
         why = summary.refused or "; ".join(failed) or "no step ran"
-        super().__init__(f"{summary.source}: not written: {why}")
+        if summary.written:  # confirmed by the unit, but not on record
+            message = f"{summary.source}: written, but {summary.record_error}"
+        else:
+            message = f"{summary.source}: not written: {why}"
+            if summary.record_error is not None:
+                message += f"; {summary.record_error}"
+        super().__init__(message)
         self.summary = summary
 
 
@@ -113,11 +127,36 @@ async def _write(options: WriteSavedOptions, cal: calfile.CalibrationFile) -> Wr
             await session.close()
 
 
+def _store(store: RecordStore, summary: WriteSavedSummary) -> WriteSavedSummary:
+    from compass_studio.files.records import RecordStoreError, record_from_file
+
+    record = record_from_file(
+        summary.calibration,
+        serial=summary.serial,
+        firmware=summary.firmware,
+        written=summary.written,
+        source=f"{summary.source} (a saved calibration file)",
+    )
+    try:
+        return replace(summary, record_id=store.add(record))
+    except RecordStoreError as exc:
+        return replace(summary, record_error=f"the calibration record was not stored: {exc}")
+
+
 async def run_write_saved(options: WriteSavedOptions) -> WriteSavedSummary:
     """Write the saved calibration (see the module docstring for the outcomes)."""
+    from compass_studio.jobs.records import open_store
+
     cal = load_saved(options.path)
-    summary = await run_ble(_write(options, cal), options.link)
-    if not summary.written:
+    # the store first: a unit is not changed when its change could not be recorded
+    store = open_store(options.records_url)
+    try:
+        summary = await run_ble(_write(options, cal), options.link)
+        if summary.write_steps:  # the write-back ran: the unit may have changed
+            summary = _store(store, summary)
+    finally:
+        store.close()
+    if not summary.written or summary.record_error is not None:
         raise WriteNotConfirmed(summary)
     return summary
 
