@@ -60,6 +60,9 @@ SESSION_CAPACITY_S = 130.0
 #: window of the live interference inspection (s) and how often it reruns (s)
 INTERFERENCE_WINDOW_S = 20.0
 INTERFERENCE_PERIOD_S = 1.0
+#: raw samples move into the calibrator this often (s): its refits are due on stream time
+#: (every 0.25 s), so feeding at every display frame only paid the per-call cost three times
+FEED_PERIOD_S = 0.1
 STATUS_PERIOD_S = 1.0
 #: a status read that takes longer counts as failed (the link is then checked)
 STATUS_READ_TIMEOUT_S = 3.0
@@ -131,6 +134,7 @@ class StudioController(QObject):
         self.busy_ops = BusyTracker()
         self._interference_task: asyncio.Future[InterferenceReport] | None = None
         self._interference_due_s = 0.0
+        self._feed_due_s = 0.0  # monotonic time of the next pump that feeds the calibrator
         self._status_task: asyncio.Task[None] | None = None
         #: how long each periodic status read took (s), for the soak's figures
         self.status_read_s: collections.deque[float] = collections.deque(maxlen=3600)
@@ -657,10 +661,12 @@ class StudioController(QObject):
         self.feed.restart(self.view_source)
 
     def pump(self) -> None:
-        """Move new raw samples into the calibrator; start an interference pass when due."""
+        """Move new raw samples into the calibrator and start an interference pass, when due."""
         source = self.view_source
-        if source is None:
+        now_s = time.monotonic()
+        if source is None or now_s < self._feed_due_s:
             return
+        self._feed_due_s = now_s + FEED_PERIOD_S
         self.feed.keep_recent(int(INTERFERENCE_WINDOW_S * 200))
         self.feed.drain(source, self.calibrator)
         self._keep_accepted()
