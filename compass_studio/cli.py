@@ -187,6 +187,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="GUI with --sim: the board's hard iron changes by UT uT at S s",
     )
     gui.add_argument("--link-interval-ms", type=float, default=None, metavar="MS")
+    gui.add_argument(
+        "--units",
+        dest="gui_units",
+        type=_units,
+        default=None,
+        metavar="K",
+        help="GUI with --sim: K emulated units, for a batch (Unit, Run batch)",
+    )
     gui.add_argument("--location", type=_location, metavar="LAT,LON", help="GUI: the site")
     gui.add_argument(
         "--connect", action="store_true", dest="auto_connect", help="GUI: connect at start-up"
@@ -1041,6 +1049,9 @@ def cmd_gui(args: argparse.Namespace) -> int:
             hard_iron_step = parse_sim_hard_iron_step(args.hard_iron_step)
         except ValueError as exc:
             raise BadInput(f"--hard-iron-step {exc}") from exc
+    units = getattr(args, "gui_units", None)
+    if units is not None and not args.sim:
+        raise BadInput("--units needs --sim (the emulated units of a batch)")
     options = GuiOptions(
         sim=bool(args.sim),
         hci=args.hci,
@@ -1050,6 +1061,7 @@ def cmd_gui(args: argparse.Namespace) -> int:
         link_interval_ms=args.link_interval_ms,
         location=args.location,
         auto_connect=bool(args.auto_connect),
+        units=units or 1,
     )
     return run(options, soak=soak, json_out=bool(args.json))
 

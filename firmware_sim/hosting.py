@@ -55,6 +55,8 @@ class EmulatorSpec:
     serial: int = FIRST_SERIAL
     #: (UT, S): the board's hard iron changes by UT uT at S s (`serve --hard-iron-step`)
     hard_iron_step: tuple[float, float] | None = None
+    #: how many units (`serve --units K`: serials from `serial` on, a tray)
+    units: int = 1
     #: None: SIDE_CHANNEL_MAX_BYTES at start
     side_channel_max_bytes: int | None = None
     start_timeout_s: float = START_TIMEOUT_S
@@ -76,6 +78,8 @@ def serve_arguments(spec: EmulatorSpec, side_channel: Path) -> list[str]:
         args += ["--nvm-dir", str(spec.nvm_dir)]
     if spec.hard_iron_step is not None:
         args += ["--hard-iron-step", f"{spec.hard_iron_step[0]!r}@{spec.hard_iron_step[1]!r}"]
+    if spec.units > 1:
+        args += ["--units", str(spec.units)]
     return args
 
 

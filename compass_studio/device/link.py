@@ -115,8 +115,9 @@ class LinkSpec:
     nvm_dir: Path | None = None
     #: sim only: (UT, S): the emulated board's hard iron changes by UT uT at S s
     hard_iron_step: tuple[float, float] | None = None
-    #: sim only, in-process: how many emulated units share the radio (a tray; serials from
-    #: `serial` on, each with its own seeded board and motion: firmware_sim.device.batch)
+    #: sim only: how many emulated units share the radio (a tray; serials from `serial` on,
+    #: each with its own seeded board and motion: firmware_sim.device.batch), in-process or
+    #: in the second process
     units: int = 1
 
     @property
@@ -399,6 +400,7 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 nvm_dir=spec.nvm_dir,
                 serial=spec.serial,
                 hard_iron_step=spec.hard_iron_step,
+                units=spec.units,
             )
         )
     except EmulatorStartError as exc:
@@ -409,7 +411,8 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
             spec,
             kwargs.scanner,
             kwargs.client,
-            packet_produced_s=emulator.side_channel.produced_s,
+            # one side channel for every unit: production times only for one unit
+            packet_produced_s=emulator.side_channel.produced_s if spec.units == 1 else None,
             exit_status=lambda: emulator.exit_status,
             process_id=emulator.pid,
         )

@@ -22,6 +22,7 @@ class Busy(enum.Enum):
     STARTING = "starting stream"
     WRITING = "writing calibration"
     DISCONNECTING = "disconnecting"
+    BATCH = "running a batch"
 
 
 #: Most important first: the label shows the first one running.
@@ -31,6 +32,7 @@ BUSY_PRIORITY: tuple[Busy, ...] = (
     Busy.CONNECTING,
     Busy.STARTING,
     Busy.SCANNING,
+    Busy.BATCH,
 )
 
 

@@ -139,6 +139,8 @@ class StudioController(QObject):
         self._loop_time = asyncio.get_running_loop().time
         #: a recording played through the views instead of the live stream (None: live)
         self.replay_source: ReplaySource | None = None
+        #: the studio's own calibrator while a batch's unit is in focus (None: none in focus)
+        self._own_calibrator: LiveCalibrator | None = None
         site = options.site()
         if site is not None:
             self.set_site(site)
@@ -656,10 +658,28 @@ class StudioController(QObject):
         self.reset_calibration()
         self.feed.restart(self.view_source)
 
+    def focus_batch_unit(
+        self, session: StreamSession | None, calibrator: LiveCalibrator | None, status: Any
+    ) -> None:
+        """Show a batch's unit in the full views: its session, calibrator and status (the
+        batch feeds and closes them; `pump()` leaves them alone). None, None: the studio's
+        own calibrator again, no session."""
+        if calibrator is not None and self._own_calibrator is None:
+            self._own_calibrator = self.calibrator
+        if calibrator is None and self._own_calibrator is not None:
+            calibrator, self._own_calibrator = self._own_calibrator, None
+        self.session = session
+        self.calibrator = calibrator or self.calibrator
+        self.unit_status = status
+        self.sig_calibration_reset.emit()  # views clear, then draw the unit in focus
+        if status is not None:
+            self.sig_unit_status.emit(status)
+        self.sig_state_changed.emit(self.state_text())
+
     def pump(self) -> None:
         """Move new raw samples into the calibrator; start an interference pass when due."""
         source = self.view_source
-        if source is None:
+        if source is None or self._own_calibrator is not None:  # a batch feeds its own
             return
         self.feed.keep_recent(int(INTERFERENCE_WINDOW_S * 200))
         self.feed.drain(source, self.calibrator)

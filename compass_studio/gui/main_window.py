@@ -41,6 +41,7 @@ from compass_studio.files import calfile
 from compass_studio.files.calfile import CalibrationFile
 from compass_studio.files.records import CalibrationRecord, RecordStore, RecordStoreError
 from compass_studio.gui import theme
+from compass_studio.gui.batch_tiles import install_batch
 from compass_studio.gui.calibration_panel import CalibrationPanel
 from compass_studio.gui.controller import Busy, StudioController
 from compass_studio.gui.coverage_map import CoverageMap
@@ -190,6 +191,7 @@ class MainWindow(QMainWindow):
         self._wire_plot_tools()
         self._wire_record_replay()
         self.menu_actions = install_menus(self)
+        self.batch_panel = install_batch(self)  # the Batch tab, Unit > Run batch
         self._add_record_replay_menu()
         self.timer = DisplayClock(theme.DISPLAY_FPS, self._on_tick, self)
         self.timer.start()

@@ -8,6 +8,8 @@ found by one scan (`tray.find_tray`), connected one after another, then each str
 gets its final report, is written to (`--write`: write, read back, compare, commit, as the
 single-unit `calibrate`) when accepted, and is stored as a record carrying the station,
 operator and batch. `on_unit` is called on the loop as each unit finishes, with its result.
+`calibrate_tray` does the same on a link the caller holds open (the studio's batch), and
+`on_run` hands the caller each unit's `UnitRun` (its session and calibrator, live) as it starts.
 
 A unit that cannot be reached, refuses the stream, or whose link is down when its time is over
 is one result with an `error` (the others go on). Outcomes: the summary when every unit was
@@ -50,6 +52,7 @@ from compass_studio.jobs.common import run_ble
 from compass_studio.jobs.errors import BadInput, JobFailed
 from compass_studio.jobs.records import open_store
 from compass_studio.jobs.tray import check_label, find_tray, new_batch_id
+from protocol import Status
 from protocol.errors import ProtocolError
 from protocol.scales import MAG_SATURATION_UT
 
@@ -59,7 +62,10 @@ __all__ = [
     "NoUnitFinished",
     "RecordsNotStored",
     "UnitResult",
+    "UnitRun",
     "batch_json",
+    "calibrate_tray",
+    "check_options",
     "run_calibrate_all",
     "unit_json",
 ]
@@ -134,6 +140,19 @@ class CalibrateAllSummary:
         return sum(1 for u in self.units if u.error is not None)
 
 
+@dataclass(eq=False)
+class UnitRun:
+    """One unit's run while it runs, for a live view (loop thread only; the job owns, feeds
+    and closes `session` and `calibrator`). `phase`: connecting, streaming, fitting, writing,
+    done; `status`: the unit's status read after connecting."""
+
+    found: FoundUnit
+    session: StreamSession
+    calibrator: LiveCalibrator
+    phase: str = "connecting"
+    status: Status | None = None
+
+
 class NoUnitFinished(JobFailed):
     """Units were found but none finished; `summary` lists them with their errors."""
 
@@ -176,7 +195,8 @@ def batch_json(summary: CalibrateAllSummary) -> dict[str, Any]:
     return line
 
 
-def _check(options: CalibrateAllOptions) -> CalibrateAllOptions:
+def check_options(options: CalibrateAllOptions) -> CalibrateAllOptions:
+    """`options` with its labels checked and a batch name; BadInput when unusable."""
     if not RATE_MIN_HZ <= options.rate_hz <= RATE_MAX_HZ:
         raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
     return replace(
@@ -191,7 +211,7 @@ async def run_calibrate_all(
     options: CalibrateAllOptions, on_unit: Callable[[UnitResult], None] | None = None
 ) -> CalibrateAllSummary:
     """Calibrate every unit of the tray (see the module docstring for the outcomes)."""
-    options = _check(options)
+    options = check_options(options)
     store = open_store(options.records_url)  # an unusable store fails before anything runs
     try:
         expected = expected_field(*options.location) if options.location else None
@@ -214,18 +234,31 @@ async def _run(
     on_unit: Callable[[UnitResult], None] | None,
 ) -> list[UnitResult]:
     async with open_link(options.link) as link:
-        tray = await find_tray(link, expected=options.expected_units, timeout_s=options.timeout_s)
-        log.info("%d units: %s", len(tray), ", ".join(u.name for u in tray))
-        connect_lock = asyncio.Lock()
+        return await calibrate_tray(link, options, expected, store, on_unit)
 
-        async def one(found: FoundUnit) -> UnitResult:
-            result = await _calibrate_unit(link, found, options, expected, connect_lock)
-            result = await _store(result, options, store)
-            if on_unit is not None:
-                on_unit(result)
-            return result
 
-        return list(await asyncio.gather(*(one(found) for found in tray)))
+async def calibrate_tray(
+    link: Link,
+    options: CalibrateAllOptions,
+    expected: ExpectedField | None,
+    store: records.RecordStore,
+    on_unit: Callable[[UnitResult], None] | None = None,
+    on_run: Callable[[UnitRun], None] | None = None,
+) -> list[UnitResult]:
+    """Every unit found on the open `link`, calibrated and stored (`options` checked by
+    `check_options`); `on_run` gets each unit's live run as it starts."""
+    tray = await find_tray(link, expected=options.expected_units, timeout_s=options.timeout_s)
+    log.info("%d units: %s", len(tray), ", ".join(u.name for u in tray))
+    connect_lock = asyncio.Lock()
+
+    async def one(found: FoundUnit) -> UnitResult:
+        result = await _calibrate_unit(link, found, options, expected, connect_lock, on_run)
+        result = await _store(result, options, store)
+        if on_unit is not None:
+            on_unit(result)
+        return result
+
+    return list(await asyncio.gather(*(one(found) for found in tray)))
 
 
 async def _calibrate_unit(
@@ -234,6 +267,7 @@ async def _calibrate_unit(
     options: CalibrateAllOptions,
     expected: ExpectedField | None,
     connect_lock: asyncio.Lock,
+    on_run: Callable[[UnitRun], None] | None = None,
 ) -> UnitResult:
     from compass_studio.device.writeback import write_calibration
 
@@ -244,12 +278,16 @@ async def _calibrate_unit(
         refit_interval_s=BATCH_REFIT_INTERVAL_S,
     )
     session = StreamSession(link.for_unit(found.address), capacity_s=30.0)
+    run = UnitRun(found, session, calibrator)
+    if on_run is not None:
+        on_run(run)
     try:
         async with connect_lock:  # a controller creates one connection at a time
             await session.connect(found.address, timeout_s=options.timeout_s)
-        status = await session.read_status()
+        status = run.status = await session.read_status()
         result = replace(result, serial=status.serial)
         await session.start(StreamConfig(rate_hz=options.rate_hz, raw=True))
+        run.phase = "streaming"
         feed = RawFeed()  # the studio's and `calibrate`'s feed: the same stream times
         samples = 0
         loop = asyncio.get_running_loop()
@@ -267,6 +305,7 @@ async def _calibrate_unit(
         result = replace(result, received=stats.raw_received, lost=stats.raw_lost)
         if link_down:
             return replace(result, error="the link was lost and had not come back at the end")
+        run.phase = "fitting"
         report = await loop.run_in_executor(None, final_report, calibrator)
         summary = CalibrateSummary(
             report=report,
@@ -277,6 +316,7 @@ async def _calibrate_unit(
             write_asked=options.write,
         )
         if options.write and report.accepted and report.fit is not None:
+            run.phase = "writing"
             wb = await write_calibration(session.client, report.fit.to_protocol)
             summary = replace(
                 summary,
@@ -294,6 +334,7 @@ async def _calibrate_unit(
         # a GATT call the dropped link cancelled under us: this unit only
         return replace(result, error="the link went away in the middle of a GATT call")
     finally:
+        run.phase = "done"
         with contextlib.suppress(*_UNIT_FAILURES):
             await session.close()
         calibrator.close()

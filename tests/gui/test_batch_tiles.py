@@ -1,0 +1,117 @@
+"""The studio's batch in a real window (offscreen Qt, qasync loop) against three emulated units
+in-process on one virtual radio: Run batch scans, connects and calibrates every unit without a
+click per unit; a tile per unit with its own serial; each gets a verdict; accepted units are
+written and the written ones counted; a click on a tile puts its unit in the full views; a unit
+powered off in the middle shows its tile as lost while the others finish; records carry
+station, operator and batch.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from PySide6.QtCore import QPoint, Qt
+from pytestqt.qtbot import QtBot
+
+from compass_studio.files.records import RecordStore
+from compass_studio.gui.batch_tiles import UnitTile
+from compass_studio.gui.controller import Busy
+from compass_studio.gui.main_window import MainWindow
+from compass_studio.gui.options import GuiOptions
+
+from .conftest import close_window, open_window, wait_until
+
+pytest.importorskip("firmware_sim.device.unit")
+
+UNITS = 3
+VICTIM = 1  # the second unit (serial 0x0A12) is powered off in the middle
+
+
+def _focused_serial(window: MainWindow) -> int | None:
+    status = window.controller.unit_status
+    return status.serial if status is not None else None
+
+
+async def _click(qtbot: QtBot, tile: UnitTile) -> None:
+    qtbot.mouseClick(tile, Qt.MouseButton.LeftButton, pos=QPoint(10, 10))
+    await asyncio.sleep(0)
+
+
+@pytest.mark.timeout(360)
+async def test_a_batch_of_three_runs_without_a_click_per_unit(qtbot: QtBot) -> None:
+    options = GuiOptions(sim=True, sim_process=False, units=UNITS, scenario="figure-eight")
+    window: MainWindow = open_window(options, (1366, 740))
+    c = window.controller
+    panel = window.batch_panel
+    try:
+        await window.start_up()
+        window.tabs.setCurrentWidget(panel)
+        panel.duration.setValue(20)
+        panel.write_box.setChecked(True)
+        panel.station_edit.setText("line-2")
+        panel.operator_edit.setText("eva")
+        panel.batch_edit.setText("B-tiles")
+        window.menu_actions["batch"].trigger()  # Unit > Run batch: the one click
+        assert panel.runner.running and not panel.run_button.isEnabled()
+        await wait_until(lambda: c.busy is Busy.BATCH, 10, "the studio busy with the batch")
+
+        await wait_until(lambda: len(panel.tiles) == UNITS, 60, "a tile per unit")
+        await wait_until(
+            lambda: all(t.text("serial").startswith("0x") for t in panel.tiles.values()),
+            60,
+            "every tile showing its serial",
+        )
+        serials = {t.text("serial") for t in panel.tiles.values()}
+        assert serials == {"0x00000A11", "0x00000A12", "0x00000A13"}
+        await wait_until(
+            lambda: all(t.text("link") == "live" for t in panel.tiles.values()),
+            60,
+            "every unit streaming",
+        )
+
+        # one unit in focus in the full views, another at a click
+        await wait_until(lambda: _focused_serial(window) is not None, 30, "a unit in focus")
+        tiles = list(panel.tiles.values())
+        other = next(t for t in tiles if t.text("serial") != f"0x{_focused_serial(window):08X}")
+        await _click(qtbot, other)
+        assert f"0x{_focused_serial(window):08X}" == other.text("serial")
+        assert f"serial {_focused_serial(window):#06x}" in window.device_panel.info.text()
+        focused = c.session
+        assert focused is not None and focused.unit is not None
+        assert focused.unit.address == other.address
+        await wait_until(lambda: window.heading_plot.points_drawn > 50, 30, "focus headings")
+        third = next(t for t in tiles if t is not other)
+        await _click(qtbot, third)
+        assert f"0x{_focused_serial(window):08X}" == third.text("serial")
+        assert c.session is not None and c.session is not focused
+
+        # the second unit's power goes off for good: its tile says lost, the others go on
+        victim = panel.tiles["C1:DE:00:00:0A:12"]
+        assert c.link is not None
+        await c.link.emulated.peripherals[VICTIM].close()
+        await wait_until(lambda: "lost" in victim.text("link"), 30, "the victim's tile lost")
+
+        await wait_until(lambda: not panel.runner.running, 240, "the batch to finish")
+        summary = panel.runner.summary
+        assert summary is not None and len(summary.units) == UNITS
+        assert victim.text("link") == "lost" and victim.toolTip()
+        assert victim.text("verdict") == "-" and victim.text("written") == "-"
+        others = [t for t in panel.tiles.values() if t is not victim]
+        for tile in others:
+            assert tile.text("link") == "done"
+            assert tile.text("verdict") in ("good", "acceptable", "poor", "refused")
+            accepted = tile.text("verdict") in ("good", "acceptable")
+            assert tile.text("written") == ("yes" if accepted else "no")
+        written = sum(t.text("written") == "yes" for t in panel.tiles.values())
+        assert summary.written == written and summary.failed == 1
+        assert f"{written} written, 1 failed" in panel.summary_label.text()
+        assert c.busy is Busy.NONE and c.session is None and panel.run_button.isEnabled()
+
+        with RecordStore(None) as store:
+            stored = store.list(batch="B-tiles")
+        assert sorted(r.serial for r in stored) == [0x0A11, 0x0A13]
+        assert {(r.station, r.operator) for r in stored} == {("line-2", "eva")}
+        assert sum(r.written for r in stored) == written
+    finally:
+        await close_window(window)
