@@ -78,6 +78,7 @@ class TileState:
     verdict: str
     written: str
     verdict_key: str  # good, acceptable, poor, refused or none (the colour)
+    final: bool = False  # the verdict is the final report's (the unit finished)
     error: str = ""
 
 
@@ -111,7 +112,7 @@ def _verdict_texts(run: UnitRun | None, result: UnitResult | None) -> tuple[str,
     if snap is None:
         return "-", "none"
     verdict = snap.report.verdict.value
-    return f"{verdict} (live)", verdict
+    return f"so far: {verdict}", verdict
 
 
 def _written_text(run: UnitRun | None, result: UnitResult | None) -> str:
@@ -134,7 +135,7 @@ def tile_state(
             rate = f"{rate_hz:.0f} Hz"
         snap = run.calibrator.snapshot
         if snap is not None and snap.report.coverage is not None:
-            coverage = f"{100.0 - snap.report.coverage.gaps_pct:.0f} %"
+            coverage = f"{snap.report.coverage.covered_pct:.0f} %"  # the coverage map's regions
     verdict, key = _verdict_texts(run, result)
     return TileState(
         serial=_serial_text(run, result, name),
@@ -144,6 +145,7 @@ def tile_state(
         verdict=verdict,
         written=_written_text(run, result),
         verdict_key=key,
+        final=result is not None,
         error=(result.error or result.record_error or "") if result is not None else "",
     )
 

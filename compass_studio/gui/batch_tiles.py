@@ -51,7 +51,7 @@ _ROWS = (
     ("link", "link "),
     ("rate", "rate "),
     ("coverage", "coverage "),
-    ("verdict", "verdict "),
+    ("verdict", ""),  # the live verdict "so far: good", the final one "good" in bold
     ("written", "written "),
 )
 
@@ -86,7 +86,7 @@ class UnitTile(QFrame):
             label = ElidedLabel("")
             layout.addWidget(label)
             self.labels[key] = label
-        self._verdict_key = ""
+        self._verdict_style = ("", False)
         self._focused: bool | None = None
         self.set_focused(False)
 
@@ -106,10 +106,12 @@ class UnitTile(QFrame):
         _set_text(self.serial_label, state.serial)
         for key, prefix in _ROWS:
             _set_text(self.labels[key], prefix + getattr(state, key))
-        if state.verdict_key != self._verdict_key:
-            self._verdict_key = state.verdict_key
+        style = (state.verdict_key, state.final)
+        if style != self._verdict_style:
+            self._verdict_style = style
             colour = theme.VERDICT_COLOURS.get(state.verdict_key, theme.VERDICT_COLOURS["none"])
-            self.labels["verdict"].setStyleSheet(f"color: {colour}; font-weight: bold;")
+            weight = "bold" if state.final else "normal"
+            self.labels["verdict"].setStyleSheet(f"color: {colour}; font-weight: {weight};")
         if self.toolTip() != state.error:
             self.setToolTip(state.error)
 
@@ -136,7 +138,9 @@ class BatchPanel(QWidget):
         self.grid = QGridLayout(grid_host)
         self.grid.setContentsMargins(0, 0, 0, 0)
         self.grid.setSpacing(6)
-        self.grid.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
+        self.grid.setAlignment(Qt.AlignmentFlag.AlignTop)
+        for column in range(TILE_COLUMNS):  # the tiles share the tab's width
+            self.grid.setColumnStretch(column, 1)
         scroll = QScrollArea()
         scroll.setWidget(grid_host)
         scroll.setWidgetResizable(True)

@@ -1,6 +1,6 @@
-"""Screenshots of the studio's heading tools, replay and records browser, and its QA report:
-`python -m compass_studio.gui.screenshot_studio rose|replay|records|qa-report OUT [--seconds S]
-[--size WxH]`.
+"""Screenshots of the studio's heading tools, replay, records browser and batch, and its QA
+report: `python -m compass_studio.gui.screenshot_studio rose|replay|records|qa-report|batch OUT
+[--seconds S] [--size WxH] [--units K]`.
 
 Owns the screenshot jobs (for assets/). Runs the real application stack on one qasync
 loop, as `gui.screenshot` does:
@@ -12,7 +12,10 @@ loop, as `gui.screenshot` does:
   store under a temporary directory); the records browser with both side by side;
 - `qa-report`: the emulated unit calibrated live (figure-eight) and written back, its motion
   switched to magnet-approach and streamed for `--seconds`, then File, Export QA report's
-  work: OUT is the PDF (its CSV beside it).
+  work: OUT is the PDF (its CSV beside it);
+- `batch`: `--units` emulated units (default 8) in the emulator's second process, Unit, Run batch
+  with "write when accepted"; `--seconds` into the batch the third tile is clicked (its unit in
+  the full views) and the window grabbed with the Batch tab showing.
 Prints one JSON line (out, platform, what was shown).
 """
 
@@ -35,10 +38,11 @@ TAMPERE = (61.4978, 23.7610)
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m compass_studio.gui.screenshot_studio")
-    parser.add_argument("what", choices=("rose", "replay", "records", "qa-report"))
+    parser.add_argument("what", choices=("rose", "replay", "records", "qa-report", "batch"))
     parser.add_argument("out", type=Path, help="PNG file to write (qa-report: the PDF)")
     parser.add_argument("--seconds", type=float, default=12.0, help="stream or play this long")
     parser.add_argument("--size", default="1366x740", help="window size WxH")
+    parser.add_argument("--units", type=int, default=8, help="batch: emulated units")
     return parser.parse_args(argv)
 
 
@@ -89,6 +93,8 @@ async def _shoot(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     width, height = (int(v) for v in args.size.lower().split("x"))
     live = args.what in ("rose", "records", "qa-report")
     options = GuiOptions(sim=live, auto_connect=live, location=TAMPERE, sim_nvm_dir=tmp / "nvm")
+    if args.what == "batch":
+        options = GuiOptions(sim=True, units=args.units, location=TAMPERE, sim_nvm_dir=tmp / "nvm")
     window = MainWindow(options, allow_gl=False)
     window.resize(width, height)
     window.show()
@@ -118,6 +124,8 @@ async def _shoot(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             result["verdict"] = snap.report.verdict.value if snap else None
         elif args.what == "qa-report":
             result.update(await _qa_report(window, args))
+        elif args.what == "batch":
+            result.update(await _batch(window, args))
         else:
             result.update(await _records(window, args))
     finally:
@@ -147,6 +155,31 @@ async def _records(window: Any, args: argparse.Namespace) -> dict[str, Any]:
     await asyncio.sleep(args.seconds / 10.0)
     _save(browser, args.out)
     return {"records": len(records), "written": written}
+
+
+async def _batch(window: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """Run batch on every unit (write when accepted), a tile clicked, the window grabbed."""
+    await window.start_up()
+    panel = window.batch_panel
+    panel.write_box.setChecked(True)
+    panel.duration.setValue(int(args.seconds) + 20)
+    panel.station_edit.setText("line-1")
+    panel.operator_edit.setText("ana")
+    window.menu_actions["batch"].trigger()
+    if not await _wait(lambda: len(panel.tiles) == args.units, 60.0):
+        raise SystemExit(f"batch: {len(panel.tiles)} tiles: {window.message.text()}")
+    await asyncio.sleep(args.seconds)
+    tiles = list(panel.tiles.values())
+    panel.runner.focus(tiles[min(2, len(tiles) - 1)].address)
+    window.tabs.setCurrentWidget(window.ellipsoid_view)  # a few frames of the unit in focus
+    await asyncio.sleep(2.0)
+    window.tabs.setCurrentWidget(panel)
+    await asyncio.sleep(1.5)  # the tiles' clock
+    _save(window, args.out)
+    shown = {t.text("serial"): (t.text("link"), t.text("verdict")) for t in tiles}
+    panel.runner.stop()
+    await _wait(lambda: not panel.runner.running, 20.0)
+    return {"tiles": len(tiles), "shown": shown}
 
 
 async def _qa_report(window: Any, args: argparse.Namespace) -> dict[str, Any]:

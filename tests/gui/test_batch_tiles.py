@@ -86,6 +86,15 @@ async def test_a_batch_of_three_runs_without_a_click_per_unit(qtbot: QtBot) -> N
         assert f"0x{_focused_serial(window):08X}" == third.text("serial")
         assert c.session is not None and c.session is not focused
 
+        # every unit gets a live verdict; the window still fits a 1366x768 laptop
+        await wait_until(
+            lambda: all(t.text("verdict").startswith("so far: ") for t in panel.tiles.values()),
+            60,
+            "a live verdict on every tile",
+        )
+        minimum = window.minimumSize().expandedTo(window.minimumSizeHint())
+        assert minimum.width() <= 1366 and minimum.height() <= 740
+
         # the second unit's power goes off for good: its tile says lost, the others go on
         victim = panel.tiles["C1:DE:00:00:0A:12"]
         assert c.link is not None
@@ -113,5 +122,20 @@ async def test_a_batch_of_three_runs_without_a_click_per_unit(qtbot: QtBot) -> N
         assert sorted(r.serial for r in stored) == [0x0A11, 0x0A13]
         assert {(r.station, r.operator) for r in stored} == {("line-2", "eva")}
         assert sum(r.written for r in stored) == written
+    finally:
+        await close_window(window)
+
+
+async def test_a_bad_batch_label_is_refused_with_a_message_and_nothing_runs(qtbot: QtBot) -> None:
+    options = GuiOptions(sim=True, sim_process=False, units=2)
+    window: MainWindow = open_window(options)
+    panel = window.batch_panel
+    try:
+        panel.station_edit.setText("x" * 200)
+        panel.run_button.click()
+        await wait_until(lambda: not panel.runner.running, 10, "the batch refused")
+        assert "--station" in window.message.text() and "128" in window.message.text()
+        assert panel.run_button.isEnabled() and not panel.tiles
+        assert window.controller.link is None  # nothing was opened
     finally:
         await close_window(window)
