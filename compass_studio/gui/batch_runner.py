@@ -167,6 +167,8 @@ class BatchRunner(QObject):
         self.batch: str | None = None
         self.summary: CalibrateAllSummary | None = None
         self._task: asyncio.Task[None] | None = None
+        #: units are streaming (False again before the batch reports its end)
+        self._live = False
 
     @property
     def running(self) -> bool:
@@ -187,7 +189,7 @@ class BatchRunner(QObject):
     def focus(self, address: str) -> None:
         """Put the unit at `address` in the full views (while the batch runs)."""
         run = self.runs.get(address)
-        if run is None or not self.running or address == self.focus_address:
+        if run is None or not self._live or address == self.focus_address:
             return
         previous = self.runs.get(self.focus_address or "")
         if previous is not None:
@@ -229,6 +231,7 @@ class BatchRunner(QObject):
         self.sig_units_changed.emit()
         c.busy_ops.enter(Busy.BATCH)
         results: list[UnitResult] | None = None
+        self._live = True
         try:
             await c.disconnect_unit()  # the batch takes every unit of the link
             link = await c.ensure_link()
@@ -236,6 +239,7 @@ class BatchRunner(QObject):
                 link, options, c.expected, store, self._on_unit, self._on_run
             )
         finally:
+            self._live = False
             self.focus_address = None
             c.focus_batch_unit(None, None, None)
             c.busy_ops.leave(Busy.BATCH)
@@ -250,7 +254,7 @@ class BatchRunner(QObject):
 
     def poll(self) -> None:
         """On the tiles' clock: the first unit that told its serial goes in focus."""
-        if self.focus_address is not None or not self.running:
+        if self.focus_address is not None or not self._live:
             return
         for address, run in self.runs.items():
             if run.status is not None and address not in self.results:

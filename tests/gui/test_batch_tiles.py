@@ -14,6 +14,7 @@ import pytest
 from PySide6.QtCore import QPoint, Qt
 from pytestqt.qtbot import QtBot
 
+from compass_studio.device.session import SessionState
 from compass_studio.files.records import RecordStore
 from compass_studio.gui.batch_tiles import UnitTile
 from compass_studio.gui.controller import Busy
@@ -137,5 +138,35 @@ async def test_a_bad_batch_label_is_refused_with_a_message_and_nothing_runs(qtbo
         assert "--station" in window.message.text() and "128" in window.message.text()
         assert panel.run_button.isEnabled() and not panel.tiles
         assert window.controller.link is None  # nothing was opened
+    finally:
+        await close_window(window)
+
+
+async def test_stop_ends_every_unit_of_a_running_batch(qtbot: QtBot) -> None:
+    options = GuiOptions(sim=True, sim_process=False, units=2)
+    window: MainWindow = open_window(options)
+    c = window.controller
+    panel = window.batch_panel
+    try:
+        window.tabs.setCurrentWidget(panel)
+        panel.duration.setValue(300)
+        panel.batch_edit.setText("B-stopped")
+        panel.run_button.click()
+        await wait_until(
+            lambda: (
+                len(panel.tiles) == 2
+                and all(t.text("link") == "live" for t in panel.tiles.values())
+            ),
+            60,
+            "both units streaming",
+        )
+        sessions = [run.session for run in panel.runner.runs.values()]
+        panel.stop_button.click()
+        await wait_until(lambda: not panel.runner.running, 30, "the batch to stop")
+        assert all(s.state is SessionState.CLOSED for s in sessions)
+        assert c.busy is Busy.NONE and c.session is None
+        assert "stopped" in panel.summary_label.text() and panel.run_button.isEnabled()
+        with RecordStore(None) as store:
+            assert store.list(batch="B-stopped") == []
     finally:
         await close_window(window)
