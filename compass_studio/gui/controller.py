@@ -659,7 +659,10 @@ class StudioController(QObject):
         self.feed.restart(self.view_source)
 
     def focus_batch_unit(
-        self, session: StreamSession | None, calibrator: LiveCalibrator | None, status: Any
+        self,
+        session: StreamSession | None,
+        calibrator: LiveCalibrator | None,
+        status: Status | None,
     ) -> None:
         """Show a batch's unit in the full views: its session, calibrator and status (the
         batch feeds and closes them; `pump()` leaves them alone). None, None: the studio's
