@@ -987,6 +987,30 @@ def bench_studio(soak_s: float) -> list[Row]:
     return rows
 
 
+def bench_studio_batch() -> list[Row]:
+    """The studio's Run batch on K = 3 and 8 emulated units (scripts/bench_studio_batch.py)."""
+    rows = []
+    for units in (3, 8):
+        script = REPO / "scripts" / "bench_studio_batch.py"
+        proc, _ = run([sys.executable, str(script), "--units", str(units)], timeout_s=600)
+        r = json.loads(proc.stdout.splitlines()[-1])
+        verdicts = ", ".join(f"{n} {v}" for v, n in r["verdicts"].items() if n)
+        rows.append(
+            Row(
+                f"studio Run batch, {units} emulated units (second process), 50 Hz raw, "
+                f"{r['duration_s']:g} s each, write when accepted",
+                f"studio CPU {r['cpu_pct']} % of a core, display {r['display_ticks_per_s']} "
+                f"ticks/s, tile refresh p50/p99 {r['tile_refresh_ms_p50']}/"
+                f"{r['tile_refresh_ms_p99']} ms, received {r['received']}, lost {r['lost']}; "
+                f"{verdicts}, {r['written']} written, {r['failed']} failed "
+                f"(load {r['load_avg_1min']:.1f})",
+                "every unit reported; tiles a small share of a 33 ms frame",
+                f"python scripts/bench_studio_batch.py --units {units}",
+            )
+        )
+    return rows
+
+
 def _heading_figure(st: dict[str, float], n: int) -> str:
     if n == 0:
         return "none"
@@ -1056,6 +1080,7 @@ def bench_studio_views() -> list[Row]:
 BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "studio": lambda _tmp, a: bench_studio(a.soak_s),
     "studio-views": lambda _tmp, _a: bench_studio_views(),
+    "studio-batch": lambda _tmp, _a: bench_studio_batch(),
     "replay": lambda tmp, _a: bench_replay(tmp),
     "stream": lambda tmp, a: bench_stream_in_process(tmp, a.stream_s),
     "tcp": lambda tmp, a: bench_stream_tcp(tmp, a.stream_s),
