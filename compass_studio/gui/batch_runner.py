@@ -130,8 +130,9 @@ def tile_state(
     """What a tile shows for a unit's live run and (once it finished) its result."""
     rate = coverage = "-"
     if run is not None:
-        rate_hz = run.session.stats().rate_hz
-        if math.isfinite(rate_hz) and run.phase != "connecting":
+        live = link_health(run.session, now_s).condition is LinkCondition.LIVE
+        rate_hz = run.session.stats().rate_hz if live and result is None else math.nan
+        if math.isfinite(rate_hz):  # only while data flows: a lost unit has no rate
             rate = f"{rate_hz:.0f} Hz"
         snap = run.calibrator.snapshot
         if snap is not None and snap.report.coverage is not None:

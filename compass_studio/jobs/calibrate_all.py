@@ -258,7 +258,15 @@ async def calibrate_tray(
             on_unit(result)
         return result
 
-    return list(await asyncio.gather(*(one(found) for found in tray)))
+    tasks = [asyncio.ensure_future(one(found)) for found in tray]
+    try:
+        return list(await asyncio.gather(*tasks))
+    except BaseException:
+        # gather ends at the first unit that stops: wait for every unit's session to close
+        for task in tasks:
+            task.cancel()
+        await asyncio.wait(tasks)
+        raise
 
 
 async def _calibrate_unit(

@@ -101,6 +101,14 @@ async def test_a_batch_of_three_runs_without_a_click_per_unit(qtbot: QtBot) -> N
         assert c.link is not None
         await c.link.emulated.peripherals[VICTIM].close()
         await wait_until(lambda: "lost" in victim.text("link"), 30, "the victim's tile lost")
+        assert victim.text("rate") == "-"  # no rate shown without data
+        await wait_until(
+            lambda: all(
+                t.text("rate").endswith(" Hz") for t in panel.tiles.values() if t is not victim
+            ),
+            30,
+            "the others still streaming",
+        )
 
         await wait_until(lambda: not panel.runner.running, 240, "the batch to finish")
         summary = panel.runner.summary
@@ -163,7 +171,7 @@ async def test_stop_ends_every_unit_of_a_running_batch(qtbot: QtBot) -> None:
         sessions = [run.session for run in panel.runner.runs.values()]
         panel.stop_button.click()
         await wait_until(lambda: not panel.runner.running, 30, "the batch to stop")
-        assert all(s.state is SessionState.CLOSED for s in sessions)
+        assert all(s.state is SessionState.CLOSED for s in sessions), [s.state for s in sessions]
         assert c.busy is Busy.NONE and c.session is None
         assert "stopped" in panel.summary_label.text() and panel.run_button.isEnabled()
         with RecordStore(None) as store:
