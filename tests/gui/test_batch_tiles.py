@@ -178,3 +178,26 @@ async def test_stop_ends_every_unit_of_a_running_batch(qtbot: QtBot) -> None:
             assert store.list(batch="B-stopped") == []
     finally:
         await close_window(window)
+
+
+def test_a_tile_sets_its_labels_only_when_their_text_changes(
+    qtbot: QtBot, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from PySide6.QtWidgets import QLabel
+
+    from compass_studio.gui.batch_runner import TileState
+
+    tile = UnitTile("C1:DE:00:00:0A:11", "Oloni-0A11")
+    qtbot.addWidget(tile)
+    state = TileState("0x00000A11", "live", "50 Hz", "40 %", "so far: poor", "-", "poor")
+    tile.show_state(state)
+    calls: list[str] = []
+    original = QLabel.setText
+    monkeypatch.setattr(
+        QLabel, "setText", lambda self, text: (calls.append(text), original(self, text))
+    )
+    tile.show_state(state)  # the same texts: nothing is set
+    assert calls == []
+    tile.show_state(TileState("0x00000A11", "live", "50 Hz", "52 %", "so far: poor", "-", "poor"))
+    assert calls == ["coverage 52 %"]
+    assert tile.text("coverage") == "52 %" and tile.text("verdict") == "so far: poor"
