@@ -22,7 +22,7 @@ from PySide6.QtCore import QObject, Qt, QTimer
 #: idle time left to the loop between two frames, however long a frame took (s)
 MIN_IDLE_S = 0.008
 #: periods the schedule may fall behind and still make them up with shorter gaps
-MAX_BACKLOG_PERIODS = 2
+MAX_BACKLOG_PERIODS = 4
 #: frame times kept (the last minute at 30 frames/s)
 FRAME_HISTORY = 1800
 
