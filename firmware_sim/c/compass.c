@@ -495,6 +495,27 @@ static uint8_t sample_status(const compass_state_t *s, const sample_t *m, float 
     return COMPASS_SAMPLE_OK;
 }
 
+/* On top of a stored calibration the runtime fit's hard iron is a residual, most often only
+ * the fit's own noise (about 0.1 uT from 140 one-sample cells: 0.4 deg of heading where 14 uT
+ * is horizontal). It is shrunk towards the stored calibration by how far it stands out of that
+ * noise (positive-part James-Stein): |V|^2 against COMPASS_RESIDUAL_SHRINK x the variance of
+ * a fitted centre, 3 s^2 / n (s the fit's RMS radial residual, n its cells). A change of a few
+ * uT stands out by far and is followed in full. Fused mode only (the thesis's accelerometer
+ * tilt and the gyro-aided tilt use the fit as it is, bit for bit as before; their heading
+ * noise, 1.4 deg per sample, hides it). */
+#define COMPASS_RESIDUAL_SHRINK 9.0f
+static void shrink_residual(const compass_runtime_fit_t *fit, float v_ut[3])
+{
+    float s_ut = 0.01f * fit->fit_error_pct * fit->field_ut;
+    float var = 3.0f * s_ut * s_ut / (float)(fit->fit_samples > 0u ? fit->fit_samples : 1u);
+    float v2 = v_ut[0] * v_ut[0] + v_ut[1] * v_ut[1] + v_ut[2] * v_ut[2];
+    float w = v2 > 0.0f ? 1.0f - COMPASS_RESIDUAL_SHRINK * var / v2 : 0.0f;
+    w = w > 0.0f ? w : 0.0f;
+    v_ut[0] *= w;
+    v_ut[1] *= w;
+    v_ut[2] *= w;
+}
+
 /* Step 4: the runtime hard iron off: the field after all calibration (docs/algorithm.md §4.1). */
 static void step_field(compass_state_t *s, sample_t *m)
 {
@@ -502,6 +523,9 @@ static void step_field(compass_state_t *s, sample_t *m)
     float hard_iron_ut[3];
     unsigned i;
     int runtime = compass_runtime_fit_get(&s->fit, hard_iron_ut);
+    if (runtime && s->stored.on && s->settings.tilt_mode == COMPASS_TILT_FUSED) {
+        shrink_residual(&s->fit, hard_iron_ut); /* the thesis's and the gyro mode stay exact */
+    }
     m->calibrated = (uint8_t)(s->stored.on || runtime);
     for (i = 0; i < 3u; i++) {
         if (runtime) {

@@ -49,11 +49,20 @@ void compass_fusion_init(compass_fusion_t *f, const compass_fusion_settings_t *s
     compass_fusion_restart(f);
 }
 
+/* Stillness ended (or not known): the bias blocks collected so far are dropped. */
+static void still_broken(compass_fusion_t *f)
+{
+    f->still_samples = 0;
+    f->bias_block_samples = 0;
+    f->bias_pending = 0;
+    f->bias_block_radps[0] = f->bias_block_radps[1] = f->bias_block_radps[2] = 0.0f;
+}
+
 void compass_fusion_restart(compass_fusion_t *f)
 {
     f->initialised = 0;
     f->recovering = 0;
-    f->still_samples = 0;
+    still_broken(f);
     start_ramp(f, COMPASS_FUSION_STARTUP_S);
 }
 
@@ -262,15 +271,21 @@ static void learn_reference(compass_fusion_t *f, float field_norm_ut, float dip_
     f->dip_ref_deg += k * (dip_deg - f->dip_ref_deg);
 }
 
-/* The gyro bias follows the gyro while every axis has been near zero for COMPASS_FUSION_STILL_S
- * (Fusion's FusionOffset does the same). */
+/* The gyro bias follows the gyro while every axis has been near the bias for
+ * COMPASS_FUSION_STILL_S (Fusion's FusionOffset does the same), from blocks of
+ * COMPASS_FUSION_BIAS_BLOCK_S: a block is learned only once the block after it was still too,
+ * so the first samples of the next motion (below the threshold, but turning) never are. The
+ * first samples are averaged (fast start), then the time constant applies. */
 static void learn_bias(compass_fusion_t *f, const float w[3])
 {
     float *b = f->gyro_bias_radps;
+    uint32_t block = (uint32_t)(COMPASS_FUSION_BIAS_BLOCK_S * rate_of(f));
+    uint32_t full = (uint32_t)(COMPASS_FUSION_BIAS_TAU_S * rate_of(f));
+    float k;
     unsigned i;
     for (i = 0; i < 3u; i++) {
         if (fabsf(w[i] - b[i]) > COMPASS_FUSION_STILL_RADPS) {
-            f->still_samples = 0;
+            still_broken(f);
             return;
         }
     }
@@ -278,9 +293,43 @@ static void learn_bias(compass_fusion_t *f, const float w[3])
         f->still_samples++;
         return;
     }
+    block = block < 1u ? 1u : block;
     for (i = 0; i < 3u; i++) {
-        b[i] += (w[i] - b[i]) / (COMPASS_FUSION_BIAS_TAU_S * rate_of(f));
+        f->bias_block_radps[i] += w[i];
     }
+    if (++f->bias_block_samples < block) {
+        return;
+    }
+    if (f->bias_pending) {
+        f->bias_samples += block;
+        if (f->bias_samples > full) {
+            f->bias_samples = full > block ? full : block;
+        }
+        k = (float)block / (float)f->bias_samples;
+        for (i = 0; i < 3u; i++) {
+            b[i] += (f->bias_pending_radps[i] / (float)block - b[i]) * k;
+        }
+    }
+    for (i = 0; i < 3u; i++) {
+        f->bias_pending_radps[i] = f->bias_block_radps[i];
+        f->bias_block_radps[i] = 0.0f;
+    }
+    f->bias_pending = 1;
+    f->bias_block_samples = 0;
+}
+
+/* Still and settled: the corrections' gains for a unit at rest (COMPASS_FUSION_STILL_MAG_GAIN
+ * and COMPASS_FUSION_STILL_ACCEL_GAIN instead of the gain), as factors on the feedback. */
+static void still_gains(const compass_fusion_t *f, float ea[3], float em[3])
+{
+    float ka = COMPASS_FUSION_STILL_ACCEL_GAIN / COMPASS_FUSION_GAIN;
+    float km = COMPASS_FUSION_STILL_MAG_GAIN / COMPASS_FUSION_GAIN;
+    if (f->ramping || f->heading_agreed < COMPASS_FUSION_AGREE_SAMPLES ||
+        f->still_samples < (uint32_t)(COMPASS_FUSION_STILL_GAIN_S * rate_of(f))) {
+        return;
+    }
+    ea[0] *= ka, ea[1] *= ka, ea[2] *= ka;
+    em[0] *= km, em[1] *= km, em[2] *= km;
 }
 
 /* ---- the update, in steps -------------------------------------------------------------------- */
@@ -376,18 +425,19 @@ static void mag_correction(compass_fusion_t *f, const compass_fusion_input_t *in
     }
 }
 
-/* q = q (x) exp(v), v = dt/2 (w + gain e), renormalised. The rotation of the sample, not its
- * first-order step (q + q (x) v): at 50 Hz a wrist turns 20-40 degrees per sample, where the
- * first-order step loses 1-2 % of the angle every sample (2 atan(|v|) instead of 2 |v|) and a
- * fast turn and back leaves the estimate several degrees off. cos and sin(n)/n to the n^4 term
- * (|v| = 0.35 rad at 2,000 deg/s and 50 Hz: within 2e-5). */
-static void propagate(compass_fusion_t *f, const float w[3], const float e[3])
+/* q = q (x) exp(v), v = dt/2 k u, renormalised: the sample's rotation (u = the gyro, k = 1)
+ * or the correction (u = the feedback, k = its gain). The rotation itself, not its first-order
+ * step (q + q (x) v): at 50 Hz a wrist turns 20-40 degrees per sample, where the first-order
+ * step loses 1-2 % of the angle every sample (2 atan(|v|) instead of 2 |v|) and a fast turn and
+ * back leaves the estimate several degrees off. cos and sin(n)/n to the n^4 term (|v| = 0.35
+ * rad at 2,000 deg/s and 50 Hz: within 2e-5). */
+static void propagate(compass_fusion_t *f, const float u[3], float gain)
 {
-    float k = 0.5f / rate_of(f), v[3], *q = f->q, n2, c, sn;
+    float k = 0.5f * gain / rate_of(f), v[3], *q = f->q, n2, c, sn;
     float qw = q[0], qx = q[1], qy = q[2], qz = q[3];
-    v[0] = k * (w[0] + f->ramped_gain * e[0]);
-    v[1] = k * (w[1] + f->ramped_gain * e[1]);
-    v[2] = k * (w[2] + f->ramped_gain * e[2]);
+    v[0] = k * u[0];
+    v[1] = k * u[1];
+    v[2] = k * u[2];
     n2 = dot(v, v);
     c = 1.0f - n2 * (0.5f - n2 * (1.0f / 24.0f));
     sn = 1.0f - n2 * (1.0f / 6.0f - n2 * (1.0f / 120.0f));
@@ -480,13 +530,13 @@ void compass_fusion_update(compass_fusion_t *f, const compass_fusion_input_t *in
                            compass_fusion_output_t *out)
 {
     float r[9], ea[3], em[3], w[3] = {0.0f, 0.0f, 0.0f};
-    int have_gyro = in->gyro_radps != NULL;
+    int have_gyro = in->gyro_radps != NULL, fresh = 0;
     memset(out, 0, sizeof(*out));
     if (in->gyro_saturated) {
         /* the rotation is known only in part (the clipped axis at least its range): coast on
          * it, correct hard afterwards, report nothing until the references agree again */
         f->recovering = 1;
-        f->still_samples = 0;
+        still_broken(f);
         start_ramp(f, COMPASS_FUSION_RECOVERY_S);
     }
     if (!f->initialised || !have_gyro) {
@@ -498,24 +548,36 @@ void compass_fusion_update(compass_fusion_t *f, const compass_fusion_input_t *in
             }
             return;
         }
+        fresh = 1; /* already this sample's orientation: no rotation to add */
     }
-    rotation(f->q, r);
     if (have_gyro) {
+        /* predict, then correct: the sample's rotation first, so that its accelerometer and
+         * magnetometer are compared with the orientation at their own instant (compared with
+         * the one before, a turn shows as an error: a lag that biased the heading on a
+         * turntable and, at the recovery gain, threw it 20-30 deg off after a fast flick) */
         w[0] = in->gyro_radps[0] - f->gyro_bias_radps[0];
         w[1] = in->gyro_radps[1] - f->gyro_bias_radps[1];
         w[2] = in->gyro_radps[2] - f->gyro_bias_radps[2];
+        if (!fresh) {
+            propagate(f, w, 1.0f);
+        }
+        rotation(f->q, r);
         accel_correction(f, in, &r[6], ea, out);
         mag_correction(f, in, r, em, out);
-        ea[0] += em[0], ea[1] += em[1], ea[2] += em[2];
         check_recovered(f, ea, em, out);
-        propagate(f, w, ea);
+        still_gains(f, ea, em);
+        ea[0] += em[0], ea[1] += em[1], ea[2] += em[2];
+        propagate(f, ea, f->ramped_gain);
         if (!in->gyro_saturated) {
             learn_bias(f, in->gyro_radps);
         }
         ramp_down(f);
         rotation(f->q, r);
-    } else if (in->field_ut != NULL) {
-        mag_correction(f, in, r, em, out); /* for the dip and the horizontal field only */
+    } else {
+        rotation(f->q, r);
+        if (in->field_ut != NULL) {
+            mag_correction(f, in, r, em, out); /* for the dip and the horizontal field only */
+        }
     }
     angles(r, out);
     out->recovering = f->recovering;

@@ -44,7 +44,20 @@ extern "C" {
 #define COMPASS_FUSION_TIMEOUT_S 5.0f      /* rejection timeout (Fusion's recovery trigger) */
 #define COMPASS_FUSION_STILL_RADPS 0.05f   /* gyro bias learned while every axis is below this */
 #define COMPASS_FUSION_STILL_S 1.0f        /* ... for this long */
-#define COMPASS_FUSION_BIAS_TAU_S 8.0f     /* time constant of the learned bias */
+#define COMPASS_FUSION_BIAS_TAU_S 8.0f     /* time constant of the learned bias (the first
+                                              still samples are averaged: a fast start) */
+#define COMPASS_FUSION_BIAS_BLOCK_S 0.25f  /* the bias learns from blocks of this length, each
+                                              only once the next one was still too: the first
+                                              samples of a motion are below the threshold
+                                              and, always in the same sense on a turntable,
+                                              biased the estimate by 0.04 deg/s */
+/* Still and settled, the unit's heading is the magnetometer's noise through the gain and the
+ * tilt's error through the dip (a tilt error d turns the measured horizontal field by about
+ * d tan(dip), 3.5 d at Tampere): the magnetometer's correction takes a lower gain and the
+ * accelerometer's a higher one once the gyro has been still for this long. */
+#define COMPASS_FUSION_STILL_GAIN_S 0.3f
+#define COMPASS_FUSION_STILL_MAG_GAIN 0.25f   /* rad/s per unit of error, still */
+#define COMPASS_FUSION_STILL_ACCEL_GAIN 2.0f  /* rad/s per unit of error, still */
 #define COMPASS_FUSION_VERTICAL_COS 0.05f  /* below this |x_h| (pitch beyond ~87 deg) the
                                             * heading blends in the top face's azimuth */
 
@@ -98,7 +111,11 @@ typedef struct {
                                   (COMPASS_FUSION_AGREE_SIN2) since the last start or
                                   recovery, up to
                                   COMPASS_FUSION_AGREE_SAMPLES (settled) */
-    uint8_t reserved[1];
+    uint8_t bias_pending;      /* 1: bias_pending_radps holds a still block not yet learned */
+    float bias_block_radps[3];   /* sum of the still block being collected */
+    float bias_pending_radps[3]; /* sum of the last complete still block */
+    uint32_t bias_samples;       /* samples learned into the bias (fast start), capped */
+    uint32_t bias_block_samples; /* samples in the block being collected */
 } compass_fusion_t;
 
 /* No estimate; settings as given (already valid). */
