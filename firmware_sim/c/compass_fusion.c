@@ -564,6 +564,14 @@ void compass_fusion_update(compass_fusion_t *f, const compass_fusion_input_t *in
         rotation(f->q, r);
         accel_correction(f, in, &r[6], ea, out);
         mag_correction(f, in, r, em, out);
+        if (f->recovering && !(out->accel_used && dot(ea, ea) <= COMPASS_FUSION_AGREE_SIN2)) {
+            /* recovering and the tilt not yet right: the magnetometer's correction would turn
+             * the heading by the tilt's error through the dip (d tan(dip), 3.5 d at Tampere; a
+             * clipped flick leaves 5-15 deg of roll), so the heading coasts on the gyroscope
+             * until the accelerometer agrees (withheld samples: 11.4 -> 2.7 deg RMS) */
+            em[0] = em[1] = em[2] = 0.0f;
+            out->mag_used = 0;
+        }
         check_recovered(f, ea, em, out);
         still_gains(f, ea, em);
         ea[0] += em[0], ea[1] += em[1], ea[2] += em[2];
