@@ -23,7 +23,8 @@ the true body rate is below 3 deg/s, moving otherwise. Algorithms, on the same q
 A sample without a valid heading counts as a 180 degree error (and is counted).
 Also: the time after a stream start (static-flat after the figure-eight; ours: the compass
 restarted, keeping its fit; Fusion: restarted) until the trailing 1 s RMS stays under 2 degrees,
-and the hard-iron step recovery of firmware_sim/device/heading_accuracy.py per tilt mode.
+and the hard-iron step recovery of firmware_sim/device/heading_accuracy.py per tilt mode, from a
+factory-fresh unit and with the board's true calibration stored (the runtime fit on top).
 """
 
 from __future__ import annotations
@@ -324,13 +325,14 @@ def measure(seeds: list[int]) -> list[dict[str, object]]:
     for name in starts[0]:
         rows.append({"kind": "stream-start", "algorithm": name,
                      "settle_s": [st[name] for st in starts]})  # fmt: skip
-    for mode in TILT_MODES:
-        rec = [heading_accuracy.recovery(seed=seed, tilt=mode) for seed in seeds]
-        rows.append({
-            "kind": "hard-iron-step", "algorithm": f"ours, {mode} tilt",
-            "before_rms_deg": [r.before_rms_deg for r in rec],
-            "recovered_after_s": [r.recovered_after_s for r in rec],
-        })  # fmt: skip
+    for stored, suffix in ((False, ""), (True, ", the board's calibration stored")):
+        for mode in TILT_MODES:
+            rec = [heading_accuracy.recovery(seed=seed, tilt=mode, stored=stored) for seed in seeds]
+            rows.append({
+                "kind": "hard-iron-step", "algorithm": f"ours, {mode} tilt{suffix}",
+                "before_rms_deg": [r.before_rms_deg for r in rec],
+                "recovered_after_s": [r.recovered_after_s for r in rec],
+            })  # fmt: skip
     return rows
 
 
