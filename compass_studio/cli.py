@@ -926,7 +926,7 @@ def _print_inertial(summary: Any, figures: dict[str, Any], as_json: bool) -> Non
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from compass_studio.jobs.inspect import InspectOptions, run_inspect
+    from compass_studio.jobs.inspect import InspectionIncomplete, InspectOptions, run_inspect
 
     if args.all:
         return cmd_inspect_all(args)
@@ -951,7 +951,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         station=args.station,
         note=args.note,
     )
-    summary = asyncio.run(run_inspect(options))
+    try:
+        summary = asyncio.run(run_inspect(options))
+    except InspectionIncomplete as exc:  # what arrived is printed, then exit 1
+        _print_inspection(exc.summary, args.json)
+        raise
     _print_inspection(summary, args.json)
     return EXIT_OK
 

@@ -257,3 +257,26 @@ async def test_a_disconnect_during_the_status_read_never_ends_the_stream(
     )  # fmt: skip
     assert calls >= 4
     assert summary.rows_written == len(read_heading_csv(out)) > 100
+
+
+def test_an_inspection_whose_link_never_comes_back_prints_what_arrived_and_exits_1(
+    serve: Serve,
+) -> None:
+    proc = subprocess.Popen(
+        [console_script(), "inspect", "--hci", serve.moniker, "--duration", "12", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(7.0)  # connected and streaming (a few seconds of samples)
+        serve.kill()
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr
+    (line,) = stderr.splitlines()
+    assert "did not come back" in line or "had not come back" in line, line
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["samples"] > 20 and summary["verdict"] in ("clean", "flagged")

@@ -57,6 +57,7 @@ __all__ = [
     "SEGMENT_COLUMNS",
     "InspectOptions",
     "InspectSummary",
+    "InspectionIncomplete",
     "LinkLostAtEnd",
     "check_options",
     "inspect_on_link",
@@ -136,6 +137,9 @@ class InspectSummary:
     #: live only: the raw samples the session received and counted lost
     received: int | None = None
     lost: int | None = None
+    #: live only: the link was down when the session's time was over (the inspection covers
+    #: what arrived before; the job then fails with `InspectionIncomplete`, all printed)
+    link_lost_at_end: bool = False
     #: the calibration used, as a file (None: the raw field) and the session's samples when the
     #: calibration is a fit of them (for the report's ellipsoid plots)
     calibration_file: Any = None
@@ -384,6 +388,17 @@ async def _inspect_live(options: InspectOptions, spec: LinkSpec) -> InspectSumma
         return await inspect_on_link(link, options)
 
 
+class InspectionIncomplete(JobFailed):
+    """The link was lost and had not come back at the end: `summary` inspects what arrived."""
+
+    def __init__(self, summary: InspectSummary) -> None:
+        super().__init__(
+            f"the link was lost and had not come back at the end: the inspection covers the "
+            f"{summary.samples} samples ({summary.duration_s:.1f} s) that arrived"
+        )
+        self.summary = summary
+
+
 class LinkLostAtEnd(JobFailed):
     """With `require_link_at_end`: the link was down when the inspection's time was over."""
 
@@ -532,7 +547,12 @@ def _inspect_capture(
         address=unit.address,
         unit_name=unit.name,
     )
-    return replace(summary, received=capture.received, lost=capture.lost)
+    return replace(
+        summary,
+        received=capture.received,
+        lost=capture.lost,
+        link_lost_at_end=capture.link_down_at_end,
+    )
 
 
 async def _status_or_none(session: Any) -> Any:
@@ -692,7 +712,10 @@ async def run_inspect(options: InspectOptions) -> InspectSummary:
     else:
         assert options.link is not None
         summary = await run_ble(_inspect_live(options, options.link), options.link)
-    return write_outputs(summary, options)
+    summary = write_outputs(summary, options)
+    if summary.link_lost_at_end:
+        raise InspectionIncomplete(summary)
+    return summary
 
 
 def write_outputs(summary: InspectSummary, options: InspectOptions) -> InspectSummary:
