@@ -4,13 +4,16 @@ metre away.
 Owns `CompassRose`. GUI thread. `show_heading()` is called from the display clock's tick (via
 the heading view) and asks for a repaint only when what is drawn changes (the heading rounded to
 0.1°, stale or not, which north); Qt paints nothing while the widget is hidden. Pens, brushes and
-fonts are made once and shared by every paint, and the scale (ticks and letters, most of a
-paint's cost) is drawn once per size into a pixmap that every paint copies.
+fonts are made once and shared by every paint, and what does not move (the face and ring
+under the pointer; the scale and the hub over it: most of a paint's cost, antialiased) is
+drawn once per size into two pixmaps that every paint copies.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 
 from PySide6.QtCore import QPointF, QRectF, Qt
 from PySide6.QtGui import (
@@ -31,11 +34,23 @@ NUMERAL_PT = 24
 CARDINAL_PT = 13
 SCALE_PT = 8
 CARDINALS = ((0, "N"), (90, "E"), (180, "S"), (270, "W"))
+#: the hub under the numerals, a share of the dial's radius (it covers the pointer's base)
+HUB_RADIUS = 0.48
 
 _INK = QColor("#24292f")
 _MUTED = QColor("#8c959f")
 _NORTH = QColor("#cf222e")
 _POINTER = QColor("#54aeff")
+
+
+@contextlib.contextmanager
+def _antialiased(pixmap: QPixmap) -> Iterator[QPainter]:
+    painter = QPainter(pixmap)
+    painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
+    try:
+        yield painter
+    finally:
+        painter.end()
 
 
 class CompassRose(QWidget):
@@ -69,8 +84,9 @@ class CompassRose(QWidget):
         self._pointer_brush = QBrush(_POINTER)
         self._stale_brush = QBrush(_MUTED)
         self._no_pen = QPen(Qt.PenStyle.NoPen)
-        self._scale: QPixmap | None = None  # the scale drawn for `_scale_key`
-        self._scale_key: tuple[int, int, float] = (0, 0, 0.0)
+        # (under the pointer, over it), drawn for `_layers_key`
+        self._layers: tuple[QPixmap, QPixmap] | None = None
+        self._layers_key: tuple[int, int, float] = (0, 0, 0.0)
 
     def heightForWidth(self, width: int) -> int:
         return width
@@ -96,33 +112,42 @@ class CompassRose(QWidget):
         side = min(self.width(), self.height())
         radius = side / 2.0 - 4.0
         centre = QPointF(self.width() / 2.0, self.height() / 2.0)
+        under, over = self._static_layers(centre, radius)
         painter = QPainter(self)
-        painter.fillRect(self.rect(), self.palette().window())
+        painter.drawPixmap(0, 0, under)
         painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
-        painter.setPen(self._ring_pen)
-        painter.setBrush(self._face_brush)
-        painter.drawEllipse(centre, radius, radius)
         # the pointer under the scale: the letter it points at stays readable
         self._paint_pointer(painter, centre, radius)
-        painter.drawPixmap(0, 0, self._scale_pixmap(centre, radius))
+        painter.drawPixmap(0, 0, over)
         self._paint_numerals(painter, centre, radius)
         painter.end()
 
-    def _scale_pixmap(self, centre: QPointF, radius: float) -> QPixmap:
-        """The scale on a transparent pixmap the widget's size, drawn again only on resize or
-        on a screen of another pixel ratio."""
+    def _static_layers(self, centre: QPointF, radius: float) -> tuple[QPixmap, QPixmap]:
+        """(the background, face and ring; the scale and the hub on transparency), pixmaps the
+        widget's size, drawn again only on resize or on a screen of another pixel ratio."""
         ratio = self.devicePixelRatioF()
         key = (self.width(), self.height(), ratio)
-        if self._scale is None or key != self._scale_key:
-            pixmap = QPixmap(round(self.width() * ratio), round(self.height() * ratio))
-            pixmap.setDevicePixelRatio(ratio)
-            pixmap.fill(Qt.GlobalColor.transparent)
-            painter = QPainter(pixmap)
-            painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
-            self._paint_scale(painter, centre, radius)
-            painter.end()
-            self._scale, self._scale_key = pixmap, key
-        return self._scale
+        if self._layers is None or key != self._layers_key:
+            under, over = (self._pixmap(ratio) for _ in range(2))
+            under.fill(self.palette().window().color())  # opaque: see __init__
+            with _antialiased(under) as painter:
+                painter.setPen(self._ring_pen)
+                painter.setBrush(self._face_brush)
+                painter.drawEllipse(centre, radius, radius)
+            over.fill(Qt.GlobalColor.transparent)
+            with _antialiased(over) as painter:
+                self._paint_scale(painter, centre, radius)
+                hub = radius * HUB_RADIUS
+                painter.setPen(self._hub_pen)
+                painter.setBrush(self._face_brush)
+                painter.drawEllipse(centre, hub, hub)
+            self._layers, self._layers_key = (under, over), key
+        return self._layers
+
+    def _pixmap(self, ratio: float) -> QPixmap:
+        pixmap = QPixmap(round(self.width() * ratio), round(self.height() * ratio))
+        pixmap.setDevicePixelRatio(ratio)
+        return pixmap
 
     def _paint_scale(self, painter: QPainter, centre: QPointF, radius: float) -> None:
         painter.setPen(self._tick_pen)
@@ -173,10 +198,7 @@ class CompassRose(QWidget):
         painter.drawPolygon(wedge)
 
     def _paint_numerals(self, painter: QPainter, centre: QPointF, radius: float) -> None:
-        hub = radius * 0.48
-        painter.setPen(self._hub_pen)
-        painter.setBrush(self._face_brush)
-        painter.drawEllipse(centre, hub, hub)
+        hub = radius * HUB_RADIUS
         painter.setPen(QPen(_MUTED if self.stale else _INK))
         painter.setFont(self._numeral_font)
         rect = QRectF(centre.x() - hub, centre.y() - hub * 0.75, 2.0 * hub, hub * 1.1)

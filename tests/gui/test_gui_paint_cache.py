@@ -51,16 +51,16 @@ def test_point_cloud_draws_its_finite_points_and_bounds_them() -> None:
     assert _coloured_pixels(widget.grab().toImage(), "#1f77b4") == 0
 
 
-def test_rose_scale_is_cached_per_size_and_the_pointer_moves_over_it() -> None:
+def test_rose_face_and_scale_are_cached_per_size_and_the_pointer_moves_over_them() -> None:
     _app()
     rose = CompassRose()
     rose.resize(220, 220)
     rose.show_heading(90.0, stale=False, north_label="magnetic")
     east = rose.grab().toImage()
-    cached = rose._scale
+    cached = rose._layers
     rose.show_heading(270.0, stale=False, north_label="magnetic")
     west = rose.grab().toImage()
-    assert rose._scale is cached  # a new heading does not redraw the scale
+    assert rose._layers is cached  # a new heading does not redraw the face, scale or hub
     assert east != west
     # the pointer's colour sits on the right of the dial at 90 deg, on the left at 270
     pointer = "#54aeff"
@@ -70,7 +70,7 @@ def test_rose_scale_is_cached_per_size_and_the_pointer_moves_over_it() -> None:
     assert _coloured_pixels(west.copy(0, 0, 110, 220), pointer) > 50
     rose.resize(260, 260)
     rose.grab()
-    assert rose._scale is not cached  # a new size draws the scale again
+    assert rose._layers is not cached  # a new size draws the layers again
 
 
 def test_styled_plots_cache_their_axes() -> None:
