@@ -12,6 +12,7 @@ import json
 import os
 import threading
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -218,6 +219,45 @@ def test_records_sqlite(tmp_path: Path, good_report: QualityReport) -> None:
         assert len(again.list()) == 4
         again.export_csv(tmp_path / "records.csv")
     assert (tmp_path / "records.csv").read_text().startswith("id,serial,")
+
+
+def test_add_record_writes_what_the_sqlalchemy_store_writes(
+    tmp_path: Path, good_report: QualityReport
+) -> None:
+    """`add_record`'s stdlib path (an existing store at this version) stores every column as
+    `RecordStore.add` does; a missing store is created, a corrupt one is a RecordStoreError."""
+    import sqlite3
+
+    from compass_studio.files.records import RecordStoreError, add_record
+
+    url = f"sqlite:///{tmp_path / 'records.sqlite3'}"
+    record = record_from_report(
+        good_report,
+        serial=0x0A11,
+        firmware="1.2.3",
+        written=True,
+        location=(61.5, 23.76, 0.1),
+        station="bench 2",
+        created=dt.datetime(2026, 12, 19, 21, 5, 7, 123456, tzinfo=dt.UTC),
+        source="fig8.csv",
+        operator="Aino",
+        batch="B-7",
+    )
+    first = add_record(url, record)  # no file yet: SQLAlchemy creates the schema
+    with RecordStore(url) as store:
+        by_store = store.add(record)
+    by_stdlib = add_record(url, record)
+    assert (first, by_store, by_stdlib) == (1, 2, 3)
+    with sqlite3.connect(tmp_path / "records.sqlite3") as conn:
+        rows = conn.execute("SELECT * FROM calibration_records ORDER BY id").fetchall()
+    assert rows[1][1:] == rows[2][1:]  # byte for byte, all but the id
+    with RecordStore(url) as store:
+        back = store.list(newest_first=False)
+    assert back[2] == replace(record, id=3) and back[1] == replace(record, id=2)
+    broken = tmp_path / "broken.sqlite3"
+    broken.write_bytes(b"not a database " * 200)
+    with pytest.raises(RecordStoreError, match="record store"):
+        add_record(f"sqlite:///{broken}", record)
 
 
 def test_records_default_url_is_settable(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

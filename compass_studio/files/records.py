@@ -1,6 +1,7 @@
 """Calibration records: every calibration a station performs, in a SQL database.
 
-Owns `CalibrationRecord`, `record_from_report()`, `RecordStore` and `default_url()`.
+Owns `CalibrationRecord`, `record_from_report()`, `RecordStore`, `add_record()` and
+`default_url()`.
 SQLAlchemy Core, one table; SQLite by default (a file under the user's data directory), any
 SQLAlchemy URL instead (a production line sets ``postgresql+psycopg2://...`` in the settings or
 in the environment variable ``COMPASS_STUDIO_RECORDS_URL``): a configuration change, no code.
@@ -11,6 +12,13 @@ store opens it, and a newer one is refused. Several processes may write one stor
 (SQLite waits up to `SQLITE_BUSY_TIMEOUT_S` for a lock; the first open creates or migrates the
 schema, the others find it done). Every failure is a `RecordStoreError` with a one-line
 message (the URL without its password; never the SQL).
+
+Imports: SQLAlchemy (about 0.2-0.5 s) is imported only when a store is opened through it. A
+record added to an existing SQLite file whose schema is already this version goes in through the
+standard library's `sqlite3` (`add_record`): the schema is still defined once, by `make_table`
+(the fast path only inserts, by the column names `_to_row` gives, the values as SQLAlchemy's
+SQLite dialect stores them); a missing, older or unreadable store takes the SQLAlchemy path,
+which creates or migrates it.
 
 Blocking I/O: call it from the CLI's thread or a worker thread (the GUI: `run_in_executor`),
 never on the event loop's thread in the middle of a stream. A `RecordStore` may be shared by
@@ -23,17 +31,19 @@ import csv
 import datetime as dt
 import math
 import os
+import sqlite3
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, TypeVar
-
-import sqlalchemy as sa
+from typing import IO, TYPE_CHECKING, Any, TypeVar
 
 from compass_studio.calibration.model import RECORDED_FIGURES, Matrix3, QualityReport, Vector3
 from compass_studio.files.paths import user_data_dir
 from compass_studio.files.recording import atomic_open
+
+if TYPE_CHECKING:
+    import sqlalchemy as sa
 
 T = TypeVar("T")
 
@@ -68,6 +78,10 @@ def _reason(exc: BaseException) -> str:
 
 def display_url(url: str) -> str:
     """`url` with its password hidden."""
+    if sqlite_path(url) is not None:
+        return url  # a file: no password (and no SQLAlchemy import)
+    import sqlalchemy as sa
+
     try:
         return sa.engine.make_url(url).render_as_string(hide_password=True)
     except sa.exc.ArgumentError:
@@ -85,6 +99,20 @@ def sqlite_path(url: str) -> Path | None:
     if not url.startswith("sqlite:///") or url.startswith("sqlite:///:memory:"):
         return None
     return Path(url.removeprefix("sqlite:///").split("?", 1)[0])
+
+
+def check_url(url: str) -> None:
+    """RecordStoreError (bad_url) unless `url` is a database URL SQLAlchemy can parse."""
+    if sqlite_path(url) is not None:
+        return  # every "sqlite:///PATH" parses
+    import sqlalchemy as sa
+
+    try:
+        sa.engine.make_url(url)
+    except sa.exc.ArgumentError as exc:
+        raise RecordStoreError(
+            f"--records {url}: not a database URL ({_reason(exc)})", bad_url=True
+        ) from None
 
 
 def default_url() -> str:
@@ -232,6 +260,8 @@ _ADDED_TEXT_COLUMNS = ("source", "operator", "batch", "sensor", "inertial")
 
 
 def make_table(metadata: sa.MetaData, name: str = TABLE_NAME) -> sa.Table:
+    import sqlalchemy as sa
+
     cols: list[sa.Column[Any]] = [
         sa.Column("id", sa.Integer, primary_key=True, autoincrement=True),
         sa.Column("serial", sa.BigInteger, nullable=True, index=True),
@@ -258,6 +288,8 @@ def make_table(metadata: sa.MetaData, name: str = TABLE_NAME) -> sa.Table:
 
 def make_version_table(metadata: sa.MetaData) -> sa.Table:
     """The schema version of each records table in the database (one row per table)."""
+    import sqlalchemy as sa
+
     return sa.Table(
         VERSION_TABLE_NAME,
         metadata,
@@ -270,6 +302,8 @@ class RecordStore:
     """Add, list and export calibration records in any SQLAlchemy database."""
 
     def __init__(self, url: str | None = None, *, table_name: str = TABLE_NAME) -> None:
+        import sqlalchemy as sa
+
         self.url = url or default_url()
         try:
             self._engine = sa.create_engine(self.url, **_engine_options(self.url))
@@ -288,6 +322,8 @@ class RecordStore:
         self._guard("open", self._prepare)
 
     def _guard(self, what: str, call: Callable[[], T]) -> T:
+        import sqlalchemy as sa
+
         try:
             return call()
         except (sa.exc.SQLAlchemyError, OSError) as exc:
@@ -297,6 +333,8 @@ class RecordStore:
 
     def _prepare(self) -> None:
         """Create the schema, or migrate an older one, unless another process just did."""
+        import sqlalchemy as sa
+
         if self.url.startswith("sqlite:///") and not self.url.startswith("sqlite:///:memory:"):
             Path(self.url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
         for attempt in range(_PREPARE_TRIES):
@@ -310,6 +348,8 @@ class RecordStore:
 
     def schema_version(self) -> int | None:
         """The stored schema's version (None: no table yet; 0: the unversioned first one)."""
+        import sqlalchemy as sa
+
         tables = set(sa.inspect(self._engine).get_table_names())
         if self.table.name not in tables:
             return None
@@ -323,6 +363,8 @@ class RecordStore:
         return 0 if found is None else int(found)
 
     def _prepare_once(self) -> None:
+        import sqlalchemy as sa
+
         version = self.schema_version()
         if version == SCHEMA_VERSION:
             return
@@ -369,6 +411,8 @@ class RecordStore:
 
     def drop(self) -> None:
         """Drop the table (tests against a shared server clean up with this)."""
+        import sqlalchemy as sa
+
         self.table.drop(self._engine, checkfirst=True)
         versions = self._versions
         with self._engine.begin() as conn:
@@ -377,6 +421,7 @@ class RecordStore:
 
     def add(self, record: CalibrationRecord) -> int:
         """Store a record; returns its id (RecordStoreError if it could not be stored)."""
+        import sqlalchemy as sa
 
         def insert() -> int:
             with self._engine.begin() as conn:
@@ -389,6 +434,8 @@ class RecordStore:
         return self._guard("store the record", insert)
 
     def mark_written(self, record_id: int, written: bool = True) -> None:
+        import sqlalchemy as sa
+
         with self._engine.begin() as conn:
             conn.execute(
                 sa.update(self.table).where(self.table.c.id == record_id).values(written=written)
@@ -406,6 +453,8 @@ class RecordStore:
     ) -> list[CalibrationRecord]:
         """Records, newest first by default, optionally of one unit, station, operator or
         batch only (the filters given must all match)."""
+        import sqlalchemy as sa
+
         query = sa.select(self.table)
         wanted = {"serial": serial, "station": station, "operator": operator, "batch": batch}
         for name, value in wanted.items():
@@ -445,6 +494,72 @@ class RecordStore:
             with atomic_open(destination) as handle:
                 return _write_csv(handle, records)
         return _write_csv(destination, records)
+
+
+def add_record(url: str | None, record: CalibrationRecord) -> int:
+    """Store `record` in the store at `url` (None: `default_url()`); returns its id.
+
+    An existing SQLite file at this schema version takes the stdlib path (no SQLAlchemy
+    import); anything else opens a `RecordStore`, which creates or migrates the schema."""
+    url = url or default_url()
+    record_id = _sqlite_insert(url, record)
+    if record_id is not None:
+        return record_id
+    with RecordStore(url) as store:
+        return store.add(record)
+
+
+def _sqlite_insert(url: str, record: CalibrationRecord) -> int | None:
+    """Insert through `sqlite3` into a current store; None when it is not one (absent, another
+    version, unreadable, locked or read-only before the insert): the caller then takes
+    SQLAlchemy's path, which creates or migrates it, or says what is wrong as it always has."""
+    path = sqlite_path(url)
+    if path is None or "?" in url or not path.is_file():
+        return None
+    row = _sqlite_values(_to_row(record))
+    insert = f"INSERT INTO {TABLE_NAME} ({', '.join(row)}) VALUES ({', '.join('?' for _ in row)})"
+    try:
+        conn = sqlite3.connect(path, timeout=SQLITE_BUSY_TIMEOUT_S, isolation_level=None)
+    except sqlite3.Error:
+        return None
+    try:
+        try:
+            conn.execute("BEGIN IMMEDIATE")  # the write lock first: no migration slips in
+            found = conn.execute(
+                f"SELECT version FROM {VERSION_TABLE_NAME} WHERE table_name = ?", (TABLE_NAME,)
+            ).fetchone()
+        except sqlite3.Error:
+            return None
+        if found is None or found[0] != SCHEMA_VERSION:
+            return None
+        try:
+            record_id = conn.execute(insert, tuple(row.values())).lastrowid
+            conn.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise RecordStoreError(
+                f"record store {display_url(url)}: cannot store the record: {_reason(exc)}"
+            ) from exc
+    finally:
+        conn.close()  # an open transaction (not committed) is rolled back
+    if record_id is None:
+        raise RecordStoreError(f"record store {display_url(url)}: the database returned no id")
+    return int(record_id)
+
+
+def _sqlite_values(row: dict[str, Any]) -> dict[str, Any]:
+    """`row` as SQLAlchemy's SQLite dialect binds it: datetimes as its storage text (the
+    fields as given, no time zone; `_from_row` reads them back as UTC), booleans as 0/1."""
+    out: dict[str, Any] = {}
+    for name, value in row.items():
+        if isinstance(value, dt.datetime):
+            value = (
+                f"{value.year:04d}-{value.month:02d}-{value.day:02d} {value.hour:02d}:"
+                f"{value.minute:02d}:{value.second:02d}.{value.microsecond:06d}"
+            )
+        elif isinstance(value, bool):
+            value = int(value)
+        out[name] = value
+    return out
 
 
 def _to_row(record: CalibrationRecord) -> dict[str, Any]:
@@ -526,6 +641,8 @@ __all__ = [
     "CalibrationRecord",
     "RecordStore",
     "RecordStoreError",
+    "add_record",
+    "check_url",
     "default_url",
     "display_url",
     "record_from_report",

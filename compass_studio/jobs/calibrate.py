@@ -272,9 +272,7 @@ def summary_json(summary: CalibrateSummary) -> dict[str, Any]:
 
 
 def _check(options: CalibrateOptions) -> None:
-    import sqlalchemy as sa
-
-    from compass_studio.files.records import default_url, sqlite_path
+    from compass_studio.files.records import RecordStoreError, check_url, default_url, sqlite_path
 
     if options.input is not None and options.write:
         raise BadInput("--write needs a unit (--sim, --hci or the OS stack), not --input")
@@ -282,8 +280,8 @@ def _check(options: CalibrateOptions) -> None:
         raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
     url = options.records_url or default_url()
     try:
-        sa.engine.make_url(url)
-    except sa.exc.ArgumentError:
+        check_url(url)  # SQLAlchemy is imported only for URLs other than SQLite files
+    except RecordStoreError:
         raise BadInput(f"--records {url}: not a database URL") from None
     database = sqlite_path(url)
     for option, path in (("--out", options.out), ("--report", options.report_out)):
@@ -369,12 +367,12 @@ def calibration_section(summary: CalibrateSummary, location: dict[str, float] | 
 def _write_report(
     options: CalibrateOptions, summary: CalibrateSummary, failures: list[str]
 ) -> CalibrateSummary:
+    if options.report_out is None:
+        return summary  # before the imports: the report's (reportlab, scipy) cost seconds
     import datetime as dt
 
     from compass_studio.report import QaReport, SiteSection, UnitIdentity, write_qa_report
 
-    if options.report_out is None:
-        return summary
     report = QaReport(
         unit=UnitIdentity(summary.unit_name, summary.serial, summary.firmware, summary.address),
         site=SiteSection.at(options.location, dt.datetime.now(dt.UTC).date()),
@@ -409,8 +407,7 @@ def _store(
         source=summary.source,
     )
     try:
-        with records.RecordStore(options.records_url) as store:
-            record_id = store.add(record)
+        record_id = records.add_record(options.records_url, record)
     except records.RecordStoreError as exc:
         failures.append(f"the calibration record was not stored: {exc}")
         return summary

@@ -1,0 +1,82 @@
+"""Heavy imports are paid only by the commands that need them (the installed console script,
+its imports listed by `python -X importtime`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from compass_studio.files.recording import write_raw_recording
+from compass_studio.files.records import RecordStore
+from firmware_sim.world.physics import simulate
+from tests.support.cli import console_script, raw_from_sim
+
+HEAVY = ("scipy", "sqlalchemy", "reportlab")
+
+
+def imported_modules(*args: str | os.PathLike[str]) -> tuple[set[str], str]:
+    """Every module the console script imports for `compass-studio ARGS`, and its stdout."""
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", console_script(), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = {
+        line.rsplit("|", 1)[1].strip()
+        for line in proc.stderr.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
+    assert "compass_studio.cli" in names  # the listing is real
+    return names, proc.stdout
+
+
+def heavy_among(names: set[str], packages: tuple[str, ...] = HEAVY) -> set[str]:
+    return {n for n in names if n.split(".", 1)[0] in packages}
+
+
+def test_help_imports_no_heavy_package() -> None:
+    names, out = imported_modules("--help")
+    assert "calibrate" in out
+    assert heavy_among(names) == set()
+
+
+def test_scan_imports_no_heavy_package() -> None:
+    names, out = imported_modules("scan", "--sim", "--json")
+    assert json.loads(out.splitlines()[-1])["units"]
+    assert heavy_among(names) == set()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=20.0, seed=3, noise_ut=0.35)
+    path = tmp_path_factory.mktemp("lazy") / "fig8.csv"
+    write_raw_recording(path, raw_from_sim(rec))
+    return path
+
+
+def test_calibrate_input_stores_its_record_without_sqlalchemy(
+    recording: Path, tmp_path: Path
+) -> None:
+    url = f"sqlite:///{tmp_path / 'records.sqlite3'}"
+    args = ("calibrate", "--input", recording, "--records", url, "--json")
+    first, _ = imported_modules(*args)  # no store yet: SQLAlchemy creates it
+    assert "sqlalchemy" in first
+    assert heavy_among(first, ("scipy", "reportlab")) == set()
+    second, out = imported_modules(*args)  # the store exists at this version
+    assert heavy_among(second) == set()
+    summary = json.loads(out.splitlines()[-1])
+    with RecordStore(url) as store:
+        stored = store.list(newest_first=False)
+    assert len(stored) == 2
+    assert [r.verdict for r in stored] == [summary["verdict"]] * 2
+    assert stored[1].predicted_heading_error_deg == pytest.approx(
+        summary["predicted_heading_error_deg"], abs=1e-6
+    )
