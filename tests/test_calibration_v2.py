@@ -162,6 +162,36 @@ def test_prediction_covers_the_truth_on_an_emulated_motion() -> None:
     assert tight >= 0.9 * draws
 
 
+@pytest.mark.parametrize("model", [FitModel.ELLIPSOID, FitModel.DIAGONAL])
+def test_the_covariance_follows_the_noise_on_a_strongly_stretched_ellipsoid(
+    model: FitModel,
+) -> None:
+    """Where the ellipsoid's gradient varies over its surface (soft iron 1.35 / 1 / 0.7) each
+    sample's residual has its own variance: the predicted spread of the hard iron matches the
+    spread over fresh noise draws on every axis (with equal weights it was 11-12 % off here)."""
+    from compass_studio.calibration.scatter import calibration_from
+
+    rng = np.random.default_rng(5)
+    d = rng.standard_normal((400, 3))
+    clean = 50.0 * (d / np.linalg.norm(d, axis=1, keepdims=True)) @ np.diag([1.35, 1.0, 0.7])
+    clean += np.array([30.0, -20.0, 10.0])
+    offsets, predicted = [], []
+    for _ in range(400):
+        result = fit_scatter(scatter_of(clean + rng.normal(scale=0.5, size=clean.shape)), model)
+        unc = result.uncertainty
+        assert unc is not None
+        step = 1e-6
+        jac = [
+            (calibration_from(unc, unc.parameters + step * row)[0] - result.offset) / step
+            for row in unc.perturbations
+        ]
+        predicted.append(np.sum(np.square(jac), axis=0))  # variance of each axis
+        offsets.append(result.offset)
+    ratio = np.std(offsets, axis=0) / np.sqrt(np.mean(predicted, axis=0))
+    print(f"\nempirical / predicted std of the hard iron: {np.round(ratio, 3)}")
+    assert np.all((ratio > 0.9) & (ratio < 1.1))
+
+
 def test_a_simpler_model_carries_the_distortion_it_leaves() -> None:
     """Against the 10-parameter fit as reference, a 4-parameter fit of a board with soft iron
     is predicted to be worse by about what it really leaves, so the richer model wins."""

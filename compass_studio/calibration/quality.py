@@ -27,10 +27,10 @@ calibrator every 0.25 s and compared with the board's true distortion
   1.23 uT of the truth (field error over all directions), the ones above it up to 25 uT off;
   no fit of fewer than `min_samples[ELLIPSOID]` distinct samples is trusted (nothing bounds the
   soft iron a simpler model leaves);
-- outcome: the worst ACCEPTED fit was 0.49 uT off (0.37 uT at 1 uT noise), the first
-  acceptance came after 4.3-6.7 s of figure-eight (11-15 s at 1 uT), every run ended accepted,
-  and the true heading error was within the predicted one in 94 % of the accepted refits
-  (93 % at 1 uT);
+- outcome: the worst ACCEPTED fit was 0.54 uT off (0.39 uT at 1 uT noise), the first
+  acceptance came after 4.3-7.2 s of figure-eight (12.5-15.3 s at 1 uT), every run ended
+  accepted, and the true heading error was within the predicted one in 95 % of the accepted
+  refits (93 % at 1 uT);
 - the dip limits are unchanged: measured dip on the figure-eight 73.6-74.4 deg against WMM
   74.4 deg; without a location the figure-eight's own accelerations give a spread of 2.5-3.9
   deg with a correct calibration.

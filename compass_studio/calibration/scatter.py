@@ -7,7 +7,8 @@ accumulator.
 
 Why a scatter matrix: the algebraic fits of `fits.py` only need ``D^T D``, the 10 x 10 sum of
 ``m(u) m(u)^T`` over the samples, with ``m(u) = [x^2, y^2, z^2, 2xy, 2xz, 2yz, x, y, z, 1]``.
-Adding a sample costs a rank-one update, memory stays 100 numbers whatever the length of the
+Adding a sample costs a rank-one update (and one to the third moments the covariance
+weighs the noise with, below), memory stays 1,100 numbers whatever the length of the
 recording, and every sample ever fed counts (the sample selection is for the live view only).
 
 Centring and scaling (prior-art notes: unscaled algebraic fits are measurably worse): samples are
@@ -27,10 +28,16 @@ fit, Kanatani's renormalisation) and ``p`` the smallest eigenvector of ``M = S -
 
 Covariance (first order, from the Jacobian ``D`` of the algebraic residuals ``e = D p``):
 - 7 and 10 parameters, ``p`` the unit eigenvector of the smallest eigenvalue of ``M``:
-  ``Cov(p) = s2 M^- S M^-`` (``M^-``: the inverse of ``M`` off ``p``, the noise-free matrix,
-  whose eigenvalues are smaller than ``S``'s), with the residual variance
-  ``s2 = p^T S p / (N - dof)``;
-- 4 parameters (linear least squares ``|u|^2 = [u, 1] beta``): ``Cov(beta) = s2 (X^T X)^-1``.
+  ``Cov(p) = sigma2 M^- (sum w m m^T) M^-`` (``M^-``: the inverse of ``M`` off ``p``, the
+  noise-free matrix, whose eigenvalues are smaller than ``S``'s);
+- 4 parameters (linear least squares ``|u|^2 = [u, 1] beta``):
+  ``Cov(beta) = sigma2 (X^T X)^-1 (sum w x x^T) (X^T X)^-1``, ``x = [u, 1]``.
+The residual of a sample is ``n . grad f(u)`` to first order (``f = p . m``), so its variance
+is ``sigma2 w(u)`` with ``w = |grad f|^2``, larger where the ellipsoid's gradient is: the
+weights are a quadratic in u (``w = q . m(u)``), so ``sum w m m^T`` is the third moment tensor
+``sum m (x) m (x) m`` (kept beside ``S``, 1000 numbers) contracted with ``q``. Equal weights
+(``s2 M^- S M^-``) put the 95 % heading error up to 1.2 % low on short recordings. The noise
+variance: ``sigma2 = s2 / mean(w)`` with the residual variance ``s2 = p^T S p / (N - dof)``.
 Each is stored as perturbation rows ``P`` (``Cov = P^T P``, one row per independent direction)
 in a `FitUncertainty`, which `heading_error.predict` propagates to the heading.
 """
@@ -96,16 +103,38 @@ def monomial_map(centre: FloatArray, scale: float) -> FloatArray:
     return t
 
 
+def _third_moments(m: FloatArray) -> FloatArray:
+    """``sum m (x) m (x) m`` over the rows of `m` (N x 10), in blocks (bounded memory)."""
+    out = np.zeros((10, 10, 10))
+    for k in range(0, len(m), _MOMENT_BLOCK_ROWS):
+        block = m[k : k + _MOMENT_BLOCK_ROWS]
+        pairs = (block[:, :, None] * block[:, None, :]).reshape(len(block), 100)
+        # einsum, not a matrix product: this shape starts OpenBLAS's threads, which on a busy
+        # machine took 200-360 ms a block instead of 2
+        out += np.einsum("ni,nj->ij", block, pairs).reshape(10, 10, 10)
+    return out
+
+
+_MOMENT_BLOCK_ROWS = 4096
+
+
 @dataclass(frozen=True, eq=False)
 class Scatter:
-    """The sums behind every fit: ``sum m(u) m(u)^T`` in reference coordinates (read-only)."""
+    """The sums behind every fit: ``sum m(u) m(u)^T`` and ``sum m (x) m (x) m`` in reference
+    coordinates (read-only)."""
 
     reference_ut: FloatArray  # (3,) r
     matrix: FloatArray  # (10, 10)
     count: int
+    moments3: FloatArray  # (10, 10, 10)
 
     def normalised(self) -> tuple[FloatArray, float, FloatArray]:
         """(centre uT, RMS scale uT, S' = sum m(u') m(u')^T with u' = (Br - centre) / scale)."""
+        centre_ut, scale_ut, s_norm, _ = self.normalised_moments()
+        return centre_ut, scale_ut, s_norm
+
+    def normalised_moments(self) -> tuple[FloatArray, float, FloatArray, FloatArray]:
+        """`normalised()` and the third moments in the same coordinates."""
         s, n = self.matrix, self.count
         if n < 2:
             raise FitError(f"{n} samples: nothing to fit yet")
@@ -117,8 +146,11 @@ class Scatter:
         t_inv = np.linalg.inv(monomial_map(c, scale))
         s_norm = t_inv @ s @ t_inv.T
         s_norm = (s_norm + s_norm.T) / 2.0
+        t3 = np.tensordot(t_inv, self.moments3, axes=(1, 0))
+        t3 = np.tensordot(t3, t_inv, axes=(1, 1)).transpose(0, 2, 1)
+        t3 = np.tensordot(t3, t_inv, axes=(2, 1))
         centre_ut = self.reference_ut + REFERENCE_SCALE_UT * c
-        return centre_ut, REFERENCE_SCALE_UT * scale, s_norm
+        return centre_ut, REFERENCE_SCALE_UT * scale, s_norm, t3
 
 
 class ScatterAccumulator:
@@ -127,6 +159,7 @@ class ScatterAccumulator:
     def __init__(self) -> None:
         self._reference: FloatArray | None = None
         self._matrix = np.zeros((10, 10))
+        self._moments3 = np.zeros((10, 10, 10))
         self._count = 0
 
     def __len__(self) -> int:
@@ -135,6 +168,7 @@ class ScatterAccumulator:
     def reset(self) -> None:
         self._reference = None
         self._matrix = np.zeros((10, 10))
+        self._moments3 = np.zeros((10, 10, 10))
         self._count = 0
 
     def add(self, mag_ut: npt.ArrayLike) -> int:
@@ -147,12 +181,13 @@ class ScatterAccumulator:
             self._reference = raw[0].copy()
         m = monomials((raw - self._reference) / REFERENCE_SCALE_UT)
         self._matrix += m.T @ m
+        self._moments3 += _third_moments(m)
         self._count += len(raw)
         return len(raw)
 
     def snapshot(self) -> Scatter:
         ref = self._reference if self._reference is not None else np.zeros(3)
-        return Scatter(readonly(ref), readonly(self._matrix), self._count)
+        return Scatter(readonly(ref), readonly(self._matrix), self._count, readonly(self._moments3))
 
 
 def scatter_of(mag_ut: npt.ArrayLike) -> Scatter:
@@ -194,12 +229,12 @@ def fit_scatter(
         raise FitError(
             f"{scatter.count} samples: this model needs at least {MIN_SAMPLES[fit_model]}"
         )
-    centre, scale, s = scatter.normalised()
+    centre, scale, s, t3 = scatter.normalised_moments()
     n = scatter.count
     if fit_model is FitModel.HARD_IRON:
-        params, rows, fit_error_pct, rel_rms = _sphere(s, n)
+        params, rows, fit_error_pct, rel_rms = _sphere(s, t3, n)
     else:
-        params, rows, fit_error_pct, rel_rms = _quadric(s, n, fit_model)
+        params, rows, fit_error_pct, rel_rms = _quadric(s, t3, n, fit_model)
     unc = FitUncertainty(
         model=fit_model,
         parameters=readonly(params),
@@ -224,7 +259,38 @@ def fit_scatter(
     )
 
 
-def _sphere(s: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float]:
+def _weight_coefficients(p: FloatArray) -> FloatArray:
+    """q with ``|grad f(u)|^2 = q . m(u)`` for the quadric ``f = p . m`` (10 coefficients)."""
+    a = np.array([[p[0], p[3], p[4]], [p[3], p[1], p[5]], [p[4], p[5], p[2]]])
+    b = p[6:9]
+    quad = 4.0 * a @ a
+    return np.array(
+        [
+            quad[0, 0],
+            quad[1, 1],
+            quad[2, 2],
+            quad[0, 1],
+            quad[0, 2],
+            quad[1, 2],
+            *(4.0 * a @ b),
+            float(b @ b),
+        ]
+    )
+
+
+def _weighted(
+    s: FloatArray, t3: FloatArray, p_full: FloatArray, n: int
+) -> tuple[FloatArray, float]:
+    """(``sum w m m^T``, mean w) for the residual weights ``w = |grad (p_full . m)|^2``."""
+    q = _weight_coefficients(p_full)
+    weighted = np.tensordot(q, t3, axes=(0, 0))
+    mean_w = float(q @ s[:, 9]) / n
+    if not (math.isfinite(mean_w) and mean_w > 0.0):
+        raise FitError("the samples do not determine an ellipsoid: rotate the unit more")
+    return (weighted + weighted.T) / 2.0, mean_w
+
+
+def _sphere(s: FloatArray, t3: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float]:
     """|u|^2 = [u, 1] beta by the normal equations; rows of the covariance of beta."""
     xtx = s[6:10, 6:10]
     xty = s[6:10, 0] + s[6:10, 1] + s[6:10, 2]
@@ -240,14 +306,19 @@ def _sphere(s: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float
     if not b2 > 0.0:
         raise FitError("hard-iron fit found no sphere (negative radius): rotate the unit more")
     s2 = rss / max(n - 4, 1)
-    values, vectors = np.linalg.eigh(s2 * (xtx_inv + xtx_inv.T) / 2.0)
+    # |u|^2 - [u, 1] beta as a quadric, for the residual weights
+    weighted, mean_w = _weighted(s, t3, np.array([1, 1, 1, 0, 0, 0, *(-beta)], float), n)
+    cov = (s2 / mean_w) * (xtx_inv @ weighted[6:10, 6:10] @ xtx_inv)
+    values, vectors = np.linalg.eigh((cov + cov.T) / 2.0)
     rows = (vectors * np.sqrt(np.clip(values, 0.0, None))).T
     fit_error_pct = 100.0 * math.sqrt(rss / n) / (2.0 * b2)
     rel_rms = math.sqrt(rss / n) / (2.0 * b2)
     return np.asarray(beta, dtype=np.float64), rows, fit_error_pct, rel_rms
 
 
-def _quadric(s: FloatArray, n: int, model: FitModel) -> tuple[FloatArray, FloatArray, float, float]:
+def _quadric(
+    s: FloatArray, t3: FloatArray, n: int, model: FitModel
+) -> tuple[FloatArray, FloatArray, float, float]:
     """Smallest eigenvector of S' (or its diagonal-model block); rows of the covariance of p."""
     diagonal = model is FitModel.DIAGONAL
     index = np.ix_(_DIAGONAL_INDEX, _DIAGONAL_INDEX)
@@ -264,7 +335,12 @@ def _quadric(s: FloatArray, n: int, model: FitModel) -> tuple[FloatArray, FloatA
     if not np.all(gaps > 0.0):
         raise FitError("the samples do not determine an ellipsoid: rotate the unit more")
     others = vectors[:, 1:] / gaps  # M^- = others @ vectors[:, 1:].T
-    cov_small = s2 * (others.T @ sub @ others)  # Cov(p) in the basis of the other eigenvectors
+    p_full = np.zeros(10)
+    p_full[_DIAGONAL_INDEX if diagonal else slice(None)] = p
+    weighted, mean_w = _weighted(s, t3, p_full, n)
+    weighted = weighted[index] if diagonal else weighted
+    # Cov(p) in the basis of the other eigenvectors
+    cov_small = (s2 / mean_w) * (others.T @ weighted @ others)
     w, q = np.linalg.eigh((cov_small + cov_small.T) / 2.0)
     rows = (vectors[:, 1:] @ (q * np.sqrt(np.clip(w, 0.0, None)))).T
     v_u, m_u = _quadric_solution(p, diagonal)
