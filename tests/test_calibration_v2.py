@@ -162,6 +162,32 @@ def test_prediction_covers_the_truth_on_an_emulated_motion() -> None:
     assert tight >= 0.9 * draws
 
 
+@pytest.mark.parametrize(("dof", "chi_95"), [(1, 1.959964), (3, 2.795483), (9, 4.113268)])
+def test_the_radial_quantile_of_one_direction_is_the_chi_quantile(dof: int, chi_95: float) -> None:
+    from compass_studio.calibration.heading_error import _radial_quantile
+
+    assert _radial_quantile(np.full(256, 2.0), dof, 0.95) == pytest.approx(2 * chi_95, rel=1e-4)
+
+
+def test_the_prediction_is_the_quantile_of_many_draws(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The 95 % figures from 256 directions with the radius integrated agree with the plain
+    percentiles of 40,000 draws of the same covariance (the path a biased simpler model takes,
+    here with the fit as its own reference: no bias)."""
+    from compass_studio.calibration import heading_error
+
+    site = expected_field(61.4978, 23.7610)
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=10.0, seed=217, noise_ut=0.35)
+    result = fit_scatter(scatter_of(np.round(rec.mag_ut / 0.1) * 0.1), 10)
+    radial = predict(result, site.inclination_deg)
+    many = np.random.default_rng(11).standard_normal((10, 40_000))
+    monkeypatch.setattr(heading_error, "_Z", many)
+    drawn = predict(result, site.inclination_deg, reference=result)
+    print(f"\nradial {radial}\ndrawn  {drawn}")
+    assert radial.worst_deg == pytest.approx(drawn.worst_deg, rel=0.025)
+    assert radial.rms_deg == pytest.approx(drawn.rms_deg, rel=0.025)
+    assert radial.field_error_ut == pytest.approx(drawn.field_error_ut, rel=0.025)
+
+
 @pytest.mark.parametrize("model", [FitModel.ELLIPSOID, FitModel.DIAGONAL])
 def test_the_covariance_follows_the_noise_on_a_strongly_stretched_ellipsoid(
     model: FitModel,

@@ -17,15 +17,21 @@ Prediction (95 % confidence): the fit's parameter covariance (`model.FitUncertai
 Jacobian of the residuals) is propagated through the calibration to the heading error in every
 pose by one finite difference per covariance direction (the map is smooth; a step of 1e-3 of a
 standard deviation is linear to ~1e-6). The raw field of each pose is the one the fitted (or the
-`reference`) ellipsoid predicts, so the fit's own field magnitude sets the scale. Fixed normal
-draws of the parameters (`DRAWS`) then give the distribution of the worst and the RMS heading
-error over the poses; their 95th percentiles are the predictions. With a `reference` (the
-richer fit, for a simpler model) the simpler model's own difference from it enters as a bias.
-The same is done for the corrected field over 100 directions (uT): the partial-arc check.
+`reference`) ellipsoid predicts, so the fit's own field magnitude sets the scale. The worst and
+the RMS heading error over the poses for parameter draws ``z`` from the covariance give their
+distributions; their 95th percentiles are the predictions. The same is done for the corrected
+field over 100 directions (uT): the partial-arc check.
+- A fit judged against its own ellipsoid has no bias, so each figure is ``|z| h(z / |z|)``
+  (homogeneous): over `DRAWS` fixed directions the radius is integrated exactly (``|z|`` is chi
+  distributed, `_radial_quantile`). The plain 95th percentile of 256 draws scattered by 3-3.5 %
+  from fit to fit (and came out 0.3-1.2 % low on average); integrated, by 1-1.2 %, unbiased.
+- With a `reference` (the richer fit, for a simpler model) the simpler model's own difference
+  from it enters as a bias, and the figures are the plain percentiles of the `DRAWS` draws.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -132,6 +138,34 @@ def _quantile(values: FloatArray, q: float) -> float:
     return float(ordered[lo] + (ordered[hi] - ordered[lo]) * (position - lo))
 
 
+@functools.cache
+def _chi_cdf(dof: int) -> tuple[FloatArray, FloatArray]:
+    """The chi distribution's CDF with `dof` degrees of freedom, tabulated: (x, P(chi <= x))
+    on 0-12 (beyond 12 it is 1 to 1e-20 for the 4-9 dimensions of a fit)."""
+    x = np.linspace(0.0, 12.0, 24001)
+    log_density = (dof - 1) * np.log(np.maximum(x, 1e-300)) - 0.5 * x * x
+    density = np.exp(log_density - log_density.max())
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]))])
+    return x, cdf / cdf[-1]
+
+
+def _radial_quantile(unit_values: FloatArray, dof: int, q: float) -> float:
+    """The q-quantile of ``r h`` with ``h`` uniform over `unit_values` (a figure at unit radius,
+    one per direction) and ``r`` chi distributed with `dof` degrees of freedom: the t with
+    ``mean P(chi <= t / h) = q``, bracketed by the chi quantile times the smallest and largest
+    h, then found on two 64-step grids (0.03 % of the bracket)."""
+    x, cdf = _chi_cdf(dof)
+    h = np.maximum(unit_values, 1e-300)
+    x_q = float(np.interp(q, cdf, x))
+    lo, hi = x_q * float(h.min()), x_q * float(h.max())
+    for _ in range(2):
+        t = np.linspace(lo, hi, 65)
+        share = np.mean(np.interp(t[:, None] / h[None, :], x, cdf), axis=1)
+        k = int(np.clip(np.searchsorted(share, q), 1, 64))
+        lo, hi = float(t[k - 1]), float(t[k])
+    return hi
+
+
 def predict(
     fit: FitResult, inclination_deg: float, *, reference: FitResult | None = None
 ) -> HeadingPrediction:
@@ -161,17 +195,29 @@ def predict(
     g_h /= _STEP
     g_f /= _STEP
     z = _Z[: len(rows)]
-    errors = h0[:, None] + g_h @ z  # poses x draws
-    worst = np.max(np.abs(errors), axis=0)
-    rms = np.sqrt(np.mean(errors * errors, axis=0))
-    field = (c0 - truth_dir)[:, :, None] + g_f @ z  # directions x 3 x draws
-    field_worst = np.sqrt(np.max(np.einsum("dcn,dcn->dn", field, field), axis=0))
     q = CONFIDENCE
-    result = HeadingPrediction(
-        worst_deg=_quantile(worst, q),
-        rms_deg=_quantile(rms, q),
-        field_error_ut=_quantile(field_worst, q),
-    )
+    if reference is None:  # no bias: integrate the radius, the draws give the directions
+        dof = len(rows)
+        unit = z / np.linalg.norm(z, axis=0)
+        along = g_h @ unit  # poses x directions
+        field = g_f @ unit  # field directions x 3 x directions
+        field_worst = np.sqrt(np.max(np.einsum("dcn,dcn->dn", field, field), axis=0))
+        result = HeadingPrediction(
+            worst_deg=_radial_quantile(np.max(np.abs(along), axis=0), dof, q),
+            rms_deg=_radial_quantile(np.sqrt(np.mean(along * along, axis=0)), dof, q),
+            field_error_ut=_radial_quantile(field_worst, dof, q),
+        )
+    else:
+        errors = h0[:, None] + g_h @ z  # poses x draws
+        worst = np.max(np.abs(errors), axis=0)
+        rms = np.sqrt(np.mean(errors * errors, axis=0))
+        field = (c0 - truth_dir)[:, :, None] + g_f @ z  # directions x 3 x draws
+        field_worst = np.sqrt(np.max(np.einsum("dcn,dcn->dn", field, field), axis=0))
+        result = HeadingPrediction(
+            worst_deg=_quantile(worst, q),
+            rms_deg=_quantile(rms, q),
+            field_error_ut=_quantile(field_worst, q),
+        )
     if not all(math.isfinite(x) for x in (result.worst_deg, result.field_error_ut)):
         return HeadingPrediction.unknown()
     return result
