@@ -139,31 +139,39 @@ def _quantile(values: FloatArray, q: float) -> float:
 
 
 @functools.cache
-def _chi_cdf(dof: int) -> tuple[FloatArray, FloatArray]:
-    """The chi distribution's CDF with `dof` degrees of freedom, tabulated: (x, P(chi <= x))
-    on 0-12 (beyond 12 it is 1 to 1e-20 for the 4-9 dimensions of a fit)."""
-    x = np.linspace(0.0, 12.0, 24001)
+def _chi_table(dof: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The chi distribution with `dof` degrees of freedom, tabulated on 0-12 (beyond 12 its CDF
+    is 1 to 1e-20 for the 4-9 dimensions of a fit): (x, density, P(chi <= x))."""
+    x = np.linspace(0.0, 12.0, 12001)
     log_density = (dof - 1) * np.log(np.maximum(x, 1e-300)) - 0.5 * x * x
     density = np.exp(log_density - log_density.max())
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]))])
-    return x, cdf / cdf[-1]
+    norm = cdf[-1] * (x[1] - x[0])
+    return x, density / norm, cdf / cdf[-1]
 
 
 def _radial_quantile(unit_values: FloatArray, dof: int, q: float) -> float:
     """The q-quantile of ``r h`` with ``h`` uniform over `unit_values` (a figure at unit radius,
     one per direction) and ``r`` chi distributed with `dof` degrees of freedom: the t with
     ``mean P(chi <= t / h) = q``, bracketed by the chi quantile times the smallest and largest
-    h, then found on two 64-step grids (0.03 % of the bracket)."""
-    x, cdf = _chi_cdf(dof)
+    h and found by Newton steps (bisection where a step would leave the bracket)."""
+    x, density, cdf = _chi_table(dof)
     h = np.maximum(unit_values, 1e-300)
     x_q = float(np.interp(q, cdf, x))
     lo, hi = x_q * float(h.min()), x_q * float(h.max())
-    for _ in range(2):
-        t = np.linspace(lo, hi, 65)
-        share = np.mean(np.interp(t[:, None] / h[None, :], x, cdf), axis=1)
-        k = int(np.clip(np.searchsorted(share, q), 1, 64))
-        lo, hi = float(t[k - 1]), float(t[k])
-    return hi
+    t = x_q * float(np.mean(h))
+    for _ in range(60):
+        share = float(np.mean(np.interp(t / h, x, cdf))) - q
+        if abs(share) < 1e-9 or hi - lo <= 1e-12 * hi:
+            break
+        if share < 0.0:
+            lo = t
+        else:
+            hi = t
+        slope = float(np.mean(np.interp(t / h, x, density) / h))
+        step = t - share / slope if slope > 0.0 else -1.0
+        t = step if lo < step < hi else 0.5 * (lo + hi)
+    return t
 
 
 def predict(
