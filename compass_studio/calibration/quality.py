@@ -28,7 +28,7 @@ calibrator every 0.25 s and compared with the board's true distortion
   no fit of fewer than `min_samples[ELLIPSOID]` distinct samples is trusted (nothing bounds the
   soft iron a simpler model leaves);
 - outcome: the worst ACCEPTED fit was 0.54 uT off (0.39 uT at 1 uT noise), the first
-  acceptance came after 4.3-7.2 s of figure-eight (12.5-15.3 s at 1 uT), every run ended
+  acceptance came after 4.3-7.2 s of figure-eight (12.9-16.3 s at 1 uT), every run ended
   accepted, and the true heading error was within the predicted one in 95 % of the accepted
   refits (93 % at 1 uT);
 - the dip limits are unchanged: measured dip on the figure-eight 73.6-74.4 deg against WMM
