@@ -96,7 +96,7 @@ def figure_rows(report: QualityReport, gates: Gates = DEFAULT_GATES) -> list[Fig
         FigureRow(
             "heading error",
             f"{_f(f.predicted_heading_error_deg)}°, RMS {_f(f.predicted_heading_rms_deg)}°",
-            f"good < {heading_limit.good_enter:g}°, ok < {heading_limit.acceptable_enter:g}°",
+            f"good ≤ {heading_limit.good_enter:g}°, ok ≤ {heading_limit.acceptable_enter:g}°",
             grade(f.predicted_heading_error_deg, heading_limit),
         ),
         FigureRow(
@@ -117,7 +117,7 @@ def figure_rows(report: QualityReport, gates: Gates = DEFAULT_GATES) -> list[Fig
             FigureRow(
                 name,
                 f"{_f(value)} {unit}",
-                f"good < {limit.good_enter:g}, ok < {limit.acceptable_enter:g}",
+                f"good ≤ {limit.good_enter:g}, ok ≤ {limit.acceptable_enter:g}",
                 grade(value, limit),
             )
         )

@@ -135,3 +135,20 @@ def test_display_ticks_make_up_an_overrun_and_drop_ticks_only_when_far_behind() 
     assert due == pytest.approx(3 * period) and wait == pytest.approx(MIN_IDLE_S)
     due, wait = next_tick(0.0, 0.200, period)  # six periods behind: start again from now
     assert due == pytest.approx(0.200 + MIN_IDLE_S) and wait == pytest.approx(MIN_IDLE_S)
+
+
+def test_figure_gates_read_as_the_grades_are_given() -> None:
+    """A figure on its limit is graded good, so the gate text says "≤", never "<"."""
+    from compass_studio.calibration import LiveCalibrator
+    from compass_studio.gui.calibration_panel import figure_rows
+    from firmware_sim.world.physics import simulate
+
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=30.0, seed=2)
+    with LiveCalibrator(saturation_ut=1200.0) as calibrator:
+        calibrator.feed(rec.mag_ut, rec.accel_mps2, t_s=rec.t_s, refit=False)
+        snapshot = calibrator.refit_now().result(timeout=60)
+    assert snapshot is not None
+    graded = [row for row in figure_rows(snapshot.report) if row.gate.startswith("good")]
+    assert len(graded) >= 6
+    for row in graded:
+        assert "≤" in row.gate and "<" not in row.gate, row
