@@ -507,7 +507,8 @@ async def _stream_all_with_signals(options: Any, stop: Any, as_json: bool) -> An
 def cmd_stream_all(args: argparse.Namespace) -> int:
     """`stream --all`: a line per unit as it finishes, the tray's line last."""
     from compass_studio.jobs.stream import StopRequest, StreamOptions
-    from compass_studio.jobs.stream_all import NoUnitStreamed, StreamAllOptions
+    from compass_studio.jobs.stream_all import StreamAllOptions
+    from compass_studio.jobs.tray import NoUnitFinished
 
     spec = _link(args)
     options = StreamAllOptions(
@@ -528,7 +529,7 @@ def cmd_stream_all(args: argparse.Namespace) -> int:
     stop = StopRequest()
     summary = _run_tray(
         _stream_all_with_signals(options, stop, args.json),
-        (NoUnitStreamed,),
+        (NoUnitFinished,),
         _print_tray_streams,
         args.json,
     )
@@ -965,7 +966,7 @@ def cmd_inspect_all(args: argparse.Namespace) -> int:
     from compass_studio.jobs.inspect import InspectOptions
     from compass_studio.jobs.inspect_all import (
         InspectAllOptions,
-        NoUnitInspected,
+        NoUnitFinished,
         OutputsNotWritten,
         run_inspect_all,
     )
@@ -993,7 +994,7 @@ def cmd_inspect_all(args: argparse.Namespace) -> int:
     )
     _run_tray(
         run_inspect_all(options, on_unit=lambda r: _print_unit_inspection(r, args.json)),
-        (NoUnitInspected, OutputsNotWritten),
+        (NoUnitFinished, OutputsNotWritten),
         _print_inspection_batch,
         args.json,
     )

@@ -13,7 +13,7 @@ operator and batch. `on_unit` is called on the loop as each unit finishes, with 
 
 A unit that cannot be reached, refuses the stream, or whose link is down when its time is over
 is one result with an `error` (the others go on). Outcomes: the summary when every unit was
-reported; `NoUnitFinished` (exit 1) when none finished; `RecordsNotStored` (exit 1) when a
+reported; `tray.NoUnitFinished` (exit 1) when none finished; `RecordsNotStored` (exit 1) when a
 record could not be stored (every result is still reported); `JobFailed` when the link
 itself failed or no unit was found; `BadInput` for bad input.
 """
@@ -51,7 +51,7 @@ from compass_studio.jobs.calibrate import (
 from compass_studio.jobs.common import run_ble
 from compass_studio.jobs.errors import BadInput, JobFailed
 from compass_studio.jobs.records import open_store
-from compass_studio.jobs.tray import check_label, find_tray, new_batch_id
+from compass_studio.jobs.tray import NoUnitFinished, check_label, find_tray, new_batch_id
 from protocol import Status
 from protocol.errors import ProtocolError
 from protocol.scales import MAG_SATURATION_UT
@@ -151,14 +151,6 @@ class UnitRun:
     calibrator: LiveCalibrator
     phase: str = "connecting"
     status: Status | None = None
-
-
-class NoUnitFinished(JobFailed):
-    """Units were found but none finished; `summary` lists them with their errors."""
-
-    def __init__(self, summary: CalibrateAllSummary) -> None:
-        super().__init__(f"none of the {len(summary.units)} units finished")
-        self.summary = summary
 
 
 class RecordsNotStored(JobFailed):

@@ -14,7 +14,7 @@ empty). `on_unit` is called on the loop as each unit finishes.
 
 A unit that cannot be reached, receives nothing, or whose link is down when its time is over
 is one result with an `error` (the others go on). Outcomes: the summary when every unit was
-reported; `NoUnitInspected` (exit 1) when none finished; `OutputsNotWritten` (exit 1) when a
+reported; `tray.NoUnitFinished` (exit 1) when none finished; `OutputsNotWritten` (exit 1) when a
 unit's file could not be written (every result is still reported); `JobFailed` when the link
 itself failed or no unit was found; `BadInput` for bad input.
 """
@@ -45,13 +45,19 @@ from compass_studio.jobs.inspect import (
     summary_json,
     write_outputs,
 )
-from compass_studio.jobs.tray import check_label, find_tray, new_batch_id, unit_file_name
+from compass_studio.jobs.tray import (
+    NoUnitFinished,
+    check_label,
+    find_tray,
+    new_batch_id,
+    unit_file_name,
+)
 from protocol.errors import ProtocolError
 
 __all__ = [
     "InspectAllOptions",
     "InspectAllSummary",
-    "NoUnitInspected",
+    "NoUnitFinished",
     "OutputsNotWritten",
     "UnitInspection",
     "batch_json",
@@ -118,14 +124,6 @@ class InspectAllSummary:
     @property
     def failed(self) -> int:
         return sum(1 for u in self.units if u.error is not None)
-
-
-class NoUnitInspected(JobFailed):
-    """Units were found but none finished; `summary` lists them with their errors."""
-
-    def __init__(self, summary: InspectAllSummary) -> None:
-        super().__init__(f"none of the {len(summary.units)} units finished")
-        self.summary = summary
 
 
 class OutputsNotWritten(JobFailed):
@@ -238,7 +236,7 @@ async def run_inspect_all(
         results = await run_ble(_run(options, on_unit), options.link)
         summary = InspectAllSummary(batch=options.batch, units=tuple(results))
         if summary.failed == len(summary.units):
-            raise NoUnitInspected(summary)
+            raise NoUnitFinished(summary)
     if any(u.output_error for u in summary.units):
         raise OutputsNotWritten(summary)
     return summary

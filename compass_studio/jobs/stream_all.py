@@ -10,7 +10,7 @@ written as it streams) into `DIRECTORY/stream-SSSSSSSS.csv` (its serial in 8 hex
 
 A unit that cannot be reached, receives nothing, or whose link is down at the end is one
 result with an `error` (its file, if anything arrived, is kept); the others go on. Outcomes:
-the summary when every unit was reported; `NoUnitStreamed` (exit 1) when none finished;
+the summary when every unit was reported; `tray.NoUnitFinished` (exit 1) when none finished;
 `JobFailed` when the link itself failed or no unit was found; `BadInput` for bad input. A
 `StopRequest` (SIGINT, SIGTERM, SIGHUP) ends every stream early, each file finalised.
 """
@@ -37,11 +37,11 @@ from compass_studio.jobs.stream import (
     StreamSummary,
     stream_on_link,
 )
-from compass_studio.jobs.tray import find_tray, unit_file_name
+from compass_studio.jobs.tray import NoUnitFinished, find_tray, unit_file_name
 from protocol.errors import ProtocolError
 
 __all__ = [
-    "NoUnitStreamed",
+    "NoUnitFinished",
     "StreamAllOptions",
     "StreamAllSummary",
     "UnitStream",
@@ -87,12 +87,6 @@ class StreamAllSummary:
     @property
     def stopped_by(self) -> str | None:
         return next((u.summary.stopped_by for u in self.units if u.summary), None)
-
-
-class NoUnitStreamed(JobFailed):
-    def __init__(self, summary: StreamAllSummary) -> None:
-        super().__init__(f"none of the {len(summary.units)} units streamed")
-        self.summary = summary
 
 
 def _number(value: float) -> float | None:
@@ -159,7 +153,7 @@ async def run_stream_all(
     results = await run_ble(_run(options, stop, on_unit), options.link)
     summary = StreamAllSummary(tuple(results))
     if summary.failed == len(summary.units) and summary.stopped_by is None:
-        raise NoUnitStreamed(summary)
+        raise NoUnitFinished(summary, "streamed")
     return summary
 
 

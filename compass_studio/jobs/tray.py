@@ -3,7 +3,8 @@
 Owns `find_tray()` (every unit advertising the compass service on one link, by address),
 `TRAY_SCAN_S` (how long a scan looks when the number of units is not known), `unit_file_name()`
 (a unit's file in an output directory, named by its serial), `new_batch_id()` and
-`check_label()` (station, operator and batch names: printable, at most `LABEL_MAX_CHARS`).
+`check_label()` (station, operator and batch names: printable, at most `LABEL_MAX_CHARS`), and
+`NoUnitFinished` (the failure of a tray job none of whose units finished).
 Connections are made one at a time (`CONNECT_LOCK` of each job: a controller creates one
 connection at a time), streams then run together on the CLI's one asyncio loop, one bleak
 client per unit.
@@ -13,18 +14,30 @@ from __future__ import annotations
 
 import asyncio
 import datetime as dt
+from typing import Any
 
 from compass_studio.device.link import FoundUnit, Link, LinkError
-from compass_studio.jobs.errors import BadInput
+from compass_studio.jobs.errors import BadInput, JobFailed
 
 __all__ = [
     "LABEL_MAX_CHARS",
     "TRAY_SCAN_S",
+    "NoUnitFinished",
     "check_label",
     "find_tray",
     "new_batch_id",
     "unit_file_name",
 ]
+
+
+class NoUnitFinished(JobFailed):
+    """Units were found but none finished; `summary` (the job's, with its `units`) lists them
+    with their errors."""
+
+    def __init__(self, summary: Any, finished: str = "finished") -> None:
+        super().__init__(f"none of the {len(summary.units)} units {finished}")
+        self.summary = summary
+
 
 #: With the number of units unknown (a real adapter, `--hci`), scan this long: a unit
 #: advertises every 50 ms (the emulator) to about 1 s (a slow real one).
