@@ -18,6 +18,7 @@ import asyncio
 import json
 import logging
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Coroutine, Sequence
@@ -1203,8 +1204,22 @@ def _desktop(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+#: Thread counts of the linear-algebra libraries numpy and scipy load, unless the user set them:
+#: the studio and its jobs solve small systems (10 parameters, hundreds of samples), where
+#: OpenBLAS's worker threads only spin; unpinned on 2 cores the studio used 62-64 % of a core
+#: at 200 Hz with them and 35-38 % without (the same soak). Read once, when numpy loads.
+BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _one_blas_thread() -> None:
+    """Before numpy is imported (nothing the parser needs imports it)."""
+    for name, value in BLAS_THREADS.items():
+        os.environ.setdefault(name, value)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script entry point."""
+    _one_blas_thread()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version or args.install_desktop_entry:

@@ -80,3 +80,24 @@ def test_calibrate_input_stores_its_record_without_sqlalchemy(
     assert stored[1].predicted_heading_error_deg == pytest.approx(
         summary["predicted_heading_error_deg"], abs=1e-6
     )
+
+
+def test_blas_threads_are_limited_before_numpy_loads(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The console script sets one BLAS thread (unless the user chose) while numpy is not yet
+    imported: OpenBLAS reads its thread count once, when numpy loads it."""
+    from compass_studio import cli
+
+    probe = (
+        "import sys\n"
+        "from compass_studio import cli\n"
+        "cli.build_parser()\n"
+        "assert 'numpy' not in sys.modules, 'numpy imported before the BLAS threads are set'\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    for name in cli.BLAS_THREADS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "4")  # the user's choice stays
+    cli._one_blas_thread()
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1" and os.environ["OMP_NUM_THREADS"] == "1"
+    assert os.environ["MKL_NUM_THREADS"] == "4"
