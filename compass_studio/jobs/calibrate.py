@@ -30,7 +30,13 @@ import numpy.typing as npt
 from compass_studio.calibration import ExpectedField, QualityReport, expected_field
 from compass_studio.calibration.live import LiveCalibrator
 from compass_studio.files.recording import DEFAULT_CHUNK_ROWS, RawRecordingReader, RecordingError
-from compass_studio.jobs.common import check_output, check_report_path, run_ble, same_file
+from compass_studio.jobs.common import (
+    check_output,
+    check_rate,
+    check_report_path,
+    run_ble,
+    same_file,
+)
 from compass_studio.jobs.errors import BadInput, JobFailed
 from protocol.scales import (
     MAG_SATURATION_UT,
@@ -54,7 +60,6 @@ FloatArray = npt.NDArray[np.float64]
 FEED_CHUNK_S = 0.25
 DEFAULT_SIM_SCENARIO = "figure-eight"
 #: The live stream's rates (the unit's)
-RATE_MIN_HZ, RATE_MAX_HZ = 1, 200
 
 
 @dataclass(frozen=True)
@@ -276,8 +281,8 @@ def _check(options: CalibrateOptions) -> None:
 
     if options.input is not None and options.write:
         raise BadInput("--write needs a unit (--sim, --hci or the OS stack), not --input")
-    if options.input is None and not RATE_MIN_HZ <= options.rate_hz <= RATE_MAX_HZ:
-        raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    if options.input is None:
+        check_rate(options.rate_hz)
     url = options.records_url or default_url()
     try:
         check_url(url)  # SQLAlchemy is imported only for URLs other than SQLite files

@@ -42,14 +42,12 @@ from compass_studio.device.session import (
 from compass_studio.files import records
 from compass_studio.jobs.calibrate import (
     FEED_CHUNK_S,
-    RATE_MAX_HZ,
-    RATE_MIN_HZ,
     CalibrateSummary,
     final_report,
     summary_json,
 )
-from compass_studio.jobs.common import run_ble
-from compass_studio.jobs.errors import BadInput, JobFailed
+from compass_studio.jobs.common import check_rate, run_ble
+from compass_studio.jobs.errors import JobFailed
 from compass_studio.jobs.records import open_store
 from compass_studio.jobs.tray import NoUnitFinished, check_label, find_tray, new_batch_id
 from protocol import Status
@@ -189,8 +187,7 @@ def batch_json(summary: CalibrateAllSummary) -> dict[str, Any]:
 
 def check_options(options: CalibrateAllOptions) -> CalibrateAllOptions:
     """`options` with its labels checked and a batch name; BadInput when unusable."""
-    if not RATE_MIN_HZ <= options.rate_hz <= RATE_MAX_HZ:
-        raise BadInput(f"--rate {options.rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    check_rate(options.rate_hz)
     return replace(
         options,
         station=check_label("--station", options.station),

@@ -279,10 +279,8 @@ def _location_dict(options: InertialOptions) -> dict[str, float] | None:
 
 
 def _check(options: InertialOptions) -> None:
-    import sqlalchemy as sa
-
-    from compass_studio.files.records import default_url, sqlite_path
-    from compass_studio.jobs.common import check_output, same_file
+    from compass_studio.files.records import RecordStoreError, check_url, default_url, sqlite_path
+    from compass_studio.jobs.common import check_output, check_rate, same_file
 
     if options.sensor not in SENSORS:
         raise BadInput(f"--sensor {options.sensor}: one of mag, {', '.join(SENSORS)}")
@@ -291,12 +289,12 @@ def _check(options: InertialOptions) -> None:
             f"--write --sensor {options.sensor}: the unit has no {options.sensor} calibration "
             "characteristic yet; export the calibration with --out"
         )
-    if options.input is None and not 1 <= options.rate_hz <= 200:
-        raise BadInput(f"--rate {options.rate_hz}: the unit runs at 1-200 Hz")
+    if options.input is None:
+        check_rate(options.rate_hz)
     url = options.records_url or default_url()
     try:
-        sa.engine.make_url(url)
-    except sa.exc.ArgumentError:
+        check_url(url)  # SQLAlchemy is imported only for URLs other than SQLite files
+    except RecordStoreError:
         raise BadInput(f"--records {url}: not a database URL") from None
     database = sqlite_path(url)
     if options.out is not None:

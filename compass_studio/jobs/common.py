@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from compass_studio.jobs.errors import BadInput, JobError, JobFailed
+from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
 
 if TYPE_CHECKING:  # the link (and bleak under it) is imported by the jobs that use one
     from compass_studio.device.link import LinkSpec
@@ -128,6 +129,12 @@ def check_hci_moniker(moniker: str) -> str:
         if not host or not port_text.isdigit() or not low <= int(port_text) <= 65535:
             raise BadInput(f"--hci {moniker}: expected {scheme}:HOST:PORT, PORT {low}-65535")
     return text
+
+
+def check_rate(rate_hz: int) -> None:
+    """BadInput unless the unit can stream at `rate_hz` (the protocol's range)."""
+    if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ:
+        raise BadInput(f"--rate {rate_hz}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
 
 
 def check_duration(option: str, value_s: float) -> float:

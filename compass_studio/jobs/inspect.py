@@ -50,7 +50,13 @@ from compass_studio.files.recording import (
     atomic_open,
 )
 from compass_studio.files.site import RecordingSite, recording_site
-from compass_studio.jobs.common import check_output, check_report_path, run_ble, write_failed
+from compass_studio.jobs.common import (
+    check_output,
+    check_rate,
+    check_report_path,
+    run_ble,
+    write_failed,
+)
 from compass_studio.jobs.errors import BadInput, JobFailed
 
 __all__ = [
@@ -691,8 +697,8 @@ def check_options(options: InspectOptions) -> None:
     """Every option of an inspection, before anything runs (BadInput)."""
     if options.input is None and options.link is None:
         raise BadInput("inspect needs --input REC.csv or a unit (--sim, --hci)")
-    if options.input is None and not 1 <= options.rate_hz <= 200:
-        raise BadInput(f"--rate {options.rate_hz}: the unit runs at 1-200 Hz")
+    if options.input is None:
+        check_rate(options.rate_hz)
     cal_path = None if options.calibration == "auto" else Path(options.calibration)
     if cal_path is not None:
         _calibration_file(options.calibration)  # a bad file before anything runs
