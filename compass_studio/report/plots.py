@@ -213,41 +213,19 @@ def time_plot(
             run = []
     if len(run) >= 4:
         d.add(PolyLine(run, strokeColor=RAW_COLOUR, strokeWidth=0.6))
-    if reference is not None and lo <= reference <= hi:
-        d.add(
-            Line(
-                frame.x0,
-                frame.y(reference),
-                frame.x0 + frame.w,
-                frame.y(reference),
-                strokeColor=AXIS_COLOUR,
-                strokeWidth=0.8,
-            )
-        )
-        for sign in (-1, 1):
-            level = reference + sign * (band or 0)
-            if band and lo <= level <= hi:
-                d.add(
-                    Line(
-                        frame.x0,
-                        frame.y(level),
-                        frame.x0 + frame.w,
-                        frame.y(level),
-                        strokeColor=AXIS_COLOUR,
-                        strokeWidth=0.5,
-                        strokeDashArray=[3, 2],
-                    )
-                )
-    if beside is not None and lo <= beside <= hi:
-        d.add(
-            Line(
-                frame.x0,
-                frame.y(beside),
-                frame.x0 + frame.w,
-                frame.y(beside),
-                strokeColor=CALIBRATED_COLOUR,
-                strokeWidth=0.6,
-                strokeDashArray=[1, 2],
-            )
-        )
+
+    def level(y: float, colour: colors.Color, width_pt: float, dash: list[int] | None) -> None:
+        """A horizontal line across the frame at `y`, where the frame shows it."""
+        if lo <= y <= hi:
+            line = Line(frame.x0, frame.y(y), frame.x0 + frame.w, frame.y(y))
+            line.strokeColor, line.strokeWidth, line.strokeDashArray = colour, width_pt, dash
+            d.add(line)
+
+    if reference is not None:
+        level(reference, AXIS_COLOUR, 0.8, None)
+        if band:
+            for sign in (-1, 1):
+                level(reference + sign * band, AXIS_COLOUR, 0.5, [3, 2])
+    if beside is not None:
+        level(beside, CALIBRATED_COLOUR, 0.6, [1, 2])
     return d
