@@ -9,13 +9,16 @@ from __future__ import annotations
 import datetime as dt
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from compass_studio.calibration.interference_history import HistorySegment
 from compass_studio.calibration.quality import DEFAULT_GATES, Gates, Limit
 from compass_studio.files.calfile import CalibrationFile
+
+if TYPE_CHECKING:  # the type only: the inspection module imports scipy
+    from compass_studio.calibration.interference_history import HistorySegment
 
 FloatArray = npt.NDArray[np.float64]
 
