@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 from compass_studio.jobs.common import NO_BLUETOOTH_STACK, check_duration, link_spec
 from compass_studio.jobs.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, BadInput, JobError
 from protocol.control import TILT_MODE_NAMES, default_tilt
-from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ
+from protocol.gatt import RATE_MAX_HZ, RATE_MIN_HZ, REFRESH_DEFAULT_HZ, REFRESH_MAX_HZ
 
 if TYPE_CHECKING:
     from compass_studio.device.link import LinkSpec
@@ -92,6 +92,16 @@ def _serial(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a serial number: {text!r}") from None
     if not 0 <= value <= 0xFFFFFFFF:
         raise argparse.ArgumentTypeError(f"serial out of range (0..0xFFFFFFFF): {text!r}")
+    return value
+
+
+def _refresh_hz(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number of Hz: {text!r}") from None
+    if not 0 <= value <= REFRESH_MAX_HZ:
+        raise argparse.ArgumentTypeError(f"0-{REFRESH_MAX_HZ} Hz (0: off), not {text!r}")
     return value
 
 
@@ -237,6 +247,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=TILT_MODE_NAMES,
         default=default_tilt(gyro_has_data=True).label,
         help="unit's tilt source (default fused: every Oloni unit has a gyroscope)",
+    )
+    stream.add_argument(
+        "--refresh",
+        type=_refresh_hz,
+        metavar="HZ",
+        help=f"the unit's calibration-buffer refresh while its stream is off, 0-{REFRESH_MAX_HZ} "
+        f"Hz, 0 off (default: leave the unit's setting, {REFRESH_DEFAULT_HZ} Hz at power-up)",
     )
     stream.add_argument("--duration", type=_seconds, default=10.0, metavar="S")
     stream.add_argument("--timeout", type=_seconds, default=10.0, metavar="S")
@@ -445,19 +462,14 @@ async def _stream_with_signals(spec: LinkSpec, options: StreamOptions, stop: Any
             loop.remove_signal_handler(sig)
 
 
-def cmd_stream(args: argparse.Namespace) -> int:
-    from compass_studio.jobs.common import check_output
-    from compass_studio.jobs.stream import LinkNeverCameBack, StopRequest, StreamOptions
+def _stream_options(
+    args: argparse.Namespace, *, address: str | None, location: tuple[float, float] | None
+) -> StreamOptions:
+    """`stream`'s options for one unit (`address`), as parsed."""
+    from compass_studio.jobs.stream import StreamOptions
 
-    if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
-        raise BadInput(f"--rate {args.rate}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
-    _check_tray(args)
-    if args.all:
-        return cmd_stream_all(args)
-    check_output(args.out, option="--out")
-    spec = _link(args)
-    options = StreamOptions(
-        address=args.address,
+    return StreamOptions(
+        address=address,
         rate_hz=args.rate,
         filter_on=args.filter,
         accel=args.accel,
@@ -466,8 +478,23 @@ def cmd_stream(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         timeout_s=args.timeout,
         out=args.out,
-        location=args.location,
+        location=location,
+        refresh_hz=args.refresh,
     )
+
+
+def cmd_stream(args: argparse.Namespace) -> int:
+    from compass_studio.jobs.common import check_output
+    from compass_studio.jobs.stream import LinkNeverCameBack, StopRequest
+
+    if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
+        raise BadInput(f"--rate {args.rate}: the unit runs at {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+    _check_tray(args)
+    if args.all:
+        return cmd_stream_all(args)
+    check_output(args.out, option="--out")
+    spec = _link(args)
+    options = _stream_options(args, address=args.address, location=args.location)
     stop = StopRequest()
     try:
         summary = asyncio.run(_stream_with_signals(spec, options, stop))
@@ -507,24 +534,14 @@ async def _stream_all_with_signals(options: Any, stop: Any, as_json: bool) -> An
 
 def cmd_stream_all(args: argparse.Namespace) -> int:
     """`stream --all`: a line per unit as it finishes, the tray's line last."""
-    from compass_studio.jobs.stream import StopRequest, StreamOptions
+    from compass_studio.jobs.stream import StopRequest
     from compass_studio.jobs.stream_all import StreamAllOptions
     from compass_studio.jobs.tray import NoUnitFinished
 
     spec = _link(args)
     options = StreamAllOptions(
         link=spec,
-        stream=StreamOptions(
-            address=None,
-            rate_hz=args.rate,
-            filter_on=args.filter,
-            accel=args.accel,
-            mode=args.mode,
-            tilt=args.tilt,
-            duration_s=args.duration,
-            timeout_s=args.timeout,
-            out=args.out,
-        ),
+        stream=_stream_options(args, address=None, location=None),
         expected_units=spec.units if args.sim else None,
     )
     stop = StopRequest()

@@ -105,6 +105,11 @@ ARGUMENT_ERRORS = {
     ),
     "stream --rate 0": (["stream", "--sim", "--rate", "0", "--out", "x.csv"], 2, "1-200 Hz"),
     "calibrate --rate 0": (["calibrate", "--sim", "--rate", "0"], 2, "1-200 Hz"),
+    "stream --refresh 11": (
+        ["stream", "--sim", "--rate", "10", "--refresh", "11", "--out", "x.csv"],
+        2,
+        "0-10 Hz",
+    ),
     "--link-interval-ms -5": (
         ["stream", "--sim", "--link-interval-ms", "-5", "--rate", "10", "--out", "x.csv"],
         2,

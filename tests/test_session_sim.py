@@ -17,7 +17,8 @@ from compass_studio.device.session import (
     StreamSession,
     reconnect_delays_s,
 )
-from protocol.messages import AccelMode
+from protocol.gatt import REFRESH_DEFAULT_HZ
+from protocol.messages import AccelMode, Refresh
 from protocol.scales import ACCEL_G_PER_COUNT
 
 
@@ -129,6 +130,27 @@ async def test_no_unit_at_address() -> None:
         with pytest.raises(LinkError, match=r"unit 11:22:33:44:55:66 found within 0\.5 s"):
             await session.connect("11:22:33:44:55:66", timeout_s=0.5)
         await session.close()
+
+
+async def test_buffer_refresh_is_written_at_start_only_when_asked() -> None:
+    """compass_refresh is the unit's (reset at power-up): a start leaves it unless the config
+    names a rate, and then writes it (read back over the link)."""
+    async with (
+        open_link(LinkSpec(sim=True)) as link,
+        StreamSession(link, capacity_s=10) as session,
+    ):
+        await session.connect(timeout_s=5)
+        await session.start(StreamConfig(rate_hz=50))
+        assert await session.compass.read_refresh() == Refresh(REFRESH_DEFAULT_HZ)
+        await session.start(StreamConfig(rate_hz=50, refresh_hz=0))
+        assert await session.compass.read_refresh() == Refresh(0)
+        await session.start(StreamConfig(rate_hz=50))
+        assert await session.compass.read_refresh() == Refresh(0)
+        await session.start(StreamConfig(rate_hz=50, refresh_hz=2))
+        await session.stop()
+        assert await session.compass.read_refresh() == Refresh(2)
+    with pytest.raises(ValueError, match="0..10"):
+        StreamConfig(rate_hz=50, refresh_hz=11)
 
 
 async def test_reconfigure_rate_while_streaming_starts_a_new_run() -> None:

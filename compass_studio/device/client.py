@@ -4,6 +4,7 @@ characteristics (Bumble's service/proxy pairing; the server side is `firmware_si
 Owns `CompassClient`, which wraps one connected `bleak.BleakClient` (or anything with the same
 GATT methods: tests pass fakes) and speaks `protocol`'s typed messages: `read_status`,
 `read_calibration`, `write_calibration`, `send_command`, `write_interval`, `write_ctrl`,
+`read_refresh` / `write_refresh`,
 `subscribe` / `unsubscribe` of the three notification streams. It is the only studio module that
 names a compass characteristic or calls `read_gatt_char` / `write_gatt_char` / `start_notify` /
 `stop_notify` (`tests/test_architecture.py` checks). It decodes nothing it is not asked for and
@@ -29,9 +30,10 @@ from protocol.gatt import (
     COMPASS_DATA,
     COMPASS_INTERVAL,
     COMPASS_RAW,
+    COMPASS_REFRESH,
     COMPASS_STATUS,
 )
-from protocol.messages import Calibration, Command, Ctrl, Interval, Status
+from protocol.messages import Calibration, Command, Ctrl, Interval, Refresh, Status
 
 #: A notification's payload, as the stream's callback receives it.
 PayloadCallback = Callable[[bytearray], None]
@@ -89,6 +91,10 @@ class CompassClient:
         data = await self._gatt.read_gatt_char(COMPASS_CALIBRATION.uuid)
         return Calibration.from_bytes(bytes(data))
 
+    async def read_refresh(self) -> Refresh:
+        """compass_refresh: the unit's calibration-buffer refresh while its stream is off."""
+        return Refresh.from_bytes(bytes(await self._gatt.read_gatt_char(COMPASS_REFRESH.uuid)))
+
     # ---------------------------------------------------------------- writes (with response)
 
     async def write_calibration(self, payload: Calibration | bytes) -> None:
@@ -104,6 +110,9 @@ class CompassClient:
 
     async def write_ctrl(self, ctrl: Ctrl) -> None:
         await self._write(COMPASS_CTRL.uuid, bytes(ctrl))
+
+    async def write_refresh(self, refresh: Refresh) -> None:
+        await self._write(COMPASS_REFRESH.uuid, bytes(refresh))
 
     async def _write(self, uuid: str, data: bytes) -> None:
         await self._gatt.write_gatt_char(uuid, data, response=True)

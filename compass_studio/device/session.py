@@ -1,11 +1,11 @@
 """The stream session model: one connected unit, its configuration and its decoded streams.
 
-Owns connect / configure (rate, filter, accelerometer data, raw stream, tilt source) / start /
-stop / reconnect for one unit through a `compass_studio.device.link.Link` (bleak public API only),
-and
-the decoded data: preallocated numpy ring buffers for headings, raw sensor records,
-accelerometer records and status reads, per-stream loss counters (protocol's `CounterTracker`),
-latency (only where the link can tell when a sample was produced: the emulator), reconnects.
+Owns connect / configure (rate, filter, accelerometer data, raw stream, tilt source, buffer
+refresh) / start / stop / reconnect for one unit through a `compass_studio.device.link.Link`
+(bleak public API only), and the decoded data: preallocated numpy ring buffers for headings,
+raw sensor records, accelerometer records and status reads, per-stream loss counters
+(protocol's `CounterTracker`), latency (only where the link can tell when a sample was
+produced: the emulator), reconnects.
 
 Used by the CLI now and the GUI later; no Qt import. Everything runs on the program's one
 asyncio loop: notification callbacks only decode and append; consumers pull copies
@@ -43,6 +43,7 @@ from protocol.messages import (
     HeadingPacket,
     Interval,
     RawFrame,
+    Refresh,
     Status,
 )
 
@@ -121,10 +122,18 @@ class StreamConfig:
     gyro_tilt: bool = False
     #: the tilt source; None: `gyro_tilt` says (gyro-aided or accelerometer tilt)
     tilt: TiltMode | None = None
+    #: compass_refresh (Hz, 0 = off) while the stream is off; None: leave the unit's setting.
+    #: Written at every start, since a unit that restarted is back at its default.
+    refresh_hz: int | None = None
 
     def __post_init__(self) -> None:
         if not RATE_MIN_HZ <= self.rate_hz <= RATE_MAX_HZ:
             raise ValueError(f"rate {self.rate_hz} Hz is outside {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+        if self.refresh_hz is not None:
+            try:
+                Refresh(self.refresh_hz)
+            except ProtocolError as exc:
+                raise ValueError(str(exc)) from None
 
     @property
     def tilt_mode(self) -> TiltMode:
@@ -369,6 +378,8 @@ class StreamSession:
         self._stream_wanted = True
         await self._subscribe(config)
         try:
+            if config.refresh_hz is not None:
+                await self.compass.write_refresh(Refresh(config.refresh_hz))
             await self.compass.write_interval(Interval(config.rate_hz))
             # After the Write Response of a stop, no notification of the old run follows (ATT
             # keeps the order), and the unit is stopped, so the interval write restarts

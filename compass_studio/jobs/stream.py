@@ -109,6 +109,8 @@ class StreamOptions:
     out: Path
     #: (lat, lon) deg: the site, for `true_heading_deg` and the metadata (None: unknown)
     location: tuple[float, float] | None = None
+    #: the unit's buffer refresh while its stream is off (Hz, 0 = off); None: leave it
+    refresh_hz: int | None = None
 
 
 @dataclass(frozen=True)
@@ -335,6 +337,7 @@ async def stream_on_link(
         accel=ACCEL_MODES[options.accel],
         raw=options.mode == "raw",
         tilt=TiltMode.from_label(options.tilt),
+        refresh_hz=options.refresh_hz,
     )
     capacity_s = max(30.0, 4 * DRAIN_PERIOD_S + 10.0)
     session_link = link if options.address is None else link.for_unit(options.address)
