@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import json
 import logging
 import sys
@@ -65,6 +66,7 @@ def run(
         restore_studio(window)  # the last session's settings and layout
         window.show()
         await window.start_up()
+        freeze_startup_objects()
         await closed.wait()
         save_studio(window)
         await window.controller.close()
@@ -80,6 +82,14 @@ def run(
         asyncio.set_event_loop(None)
 
 
+def freeze_startup_objects() -> None:
+    """Collect once, then move every object alive (modules, widgets, plot items: some 170,000)
+    out of the collector's reach. Otherwise each full collection walks them all on the GUI
+    thread: 40-160 ms, a stall of several frames, every time enough new objects survive."""
+    gc.collect()
+    gc.freeze()
+
+
 async def _soak(opts: Any, soak: SoakOptions, *, json_out: bool) -> int:
     from compass_studio.gui.main_window import MainWindow
     from compass_studio.gui.soak import SoakError, run_soak
@@ -87,6 +97,7 @@ async def _soak(opts: Any, soak: SoakOptions, *, json_out: bool) -> int:
     window = MainWindow(opts)
     window.resize(*SOAK_WINDOW_PX)
     window.show()
+    freeze_startup_objects()
     try:
         result = await run_soak(window, soak)
     except SoakError as exc:

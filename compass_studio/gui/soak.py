@@ -8,6 +8,7 @@ fps (display ticks that painted the always-visible heading readout or plot, per 
 frame_ms_p50/p99 (a tick and the paints it caused), loop_lag_ms_p99 (a 10 ms sleeper's lateness),
 cpu_pct (this process, utime + stime over the S seconds, % of one core, children excluded),
 received/lost (summed over every stream), latency_ms_p99, gatt_read_ms_p50/max, min_window_px,
+gc_ms_max (the longest pause of Python's garbage collector on this thread),
 reconnects, link_lost_notices and, with `write`, writeback_ms.
 """
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import os
 import time
@@ -88,6 +90,24 @@ class _LoopLagProbe:
         self._task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await self._task
+
+
+class _GcPauses:
+    """The garbage collector's pauses (s) on the GUI thread while the soak runs."""
+
+    def __init__(self) -> None:
+        self.pauses_s: list[float] = []
+        self._start_s = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, _info: dict[str, int]) -> None:
+        if phase == "start":
+            self._start_s = time.perf_counter()
+        else:
+            self.pauses_s.append(time.perf_counter() - self._start_s)
+
+    def stop(self) -> None:
+        gc.callbacks.remove(self._on_gc)
 
 
 class _Frames:
@@ -169,6 +189,7 @@ async def run_soak(window: MainWindow, options: SoakOptions) -> dict[str, Any]:
     sessions: dict[int, StreamSession] = {id(session): session}
     ticks0 = window.timer.ticks
     probe = _LoopLagProbe()
+    gc_pauses = _GcPauses()
     frames = _Frames(window)
     controller = window.controller
     controller.status_read_s.clear()
@@ -195,6 +216,7 @@ async def run_soak(window: MainWindow, options: SoakOptions) -> dict[str, Any]:
     fps = frames.painted_ticks / (loop.time() - wall0_s)
     ticks_per_s = (window.timer.ticks - ticks0) / (loop.time() - wall0_s)
     await probe.stop()
+    gc_pauses.stop()
     frames.stop()
     if writer is not None:
         await writer.finish()
@@ -214,6 +236,7 @@ async def run_soak(window: MainWindow, options: SoakOptions) -> dict[str, Any]:
         "latency_ms_p99": round(max(latency), 2) if latency else None,
         "gatt_read_ms_p50": _ms(reads, 50),
         "gatt_read_ms_max": round(max(reads) * 1000.0, 2) if reads else None,
+        "gc_ms_max": round(max(gc_pauses.pauses_s, default=0.0) * 1000.0, 2),
         "min_window_px": [min_w, min_h],
         "reconnects": sum(s.reconnects for s in sessions.values()),
         "link_lost_notices": window.link_banner.notices - notices0,
