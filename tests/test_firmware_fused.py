@@ -18,7 +18,12 @@ from compass_studio.files.recording import read_heading_csv, write_raw_recording
 from firmware_sim.device.native import FirmwareCompass, SampleStatus
 from firmware_sim.world.physics import simulate
 from protocol.control import TILT_MODE_NAMES, Ctrl, TiltMode, default_tilt
-from protocol.scales import GYRO_RANGE_COUNTS, MAG_RANGE_COUNTS
+from protocol.scales import (
+    GYRO_DPS_PER_COUNT,
+    GYRO_RANGE_COUNTS,
+    MAG_RANGE_COUNTS,
+    MAG_UT_PER_COUNT,
+)
 from tests.support.cli import raw_from_sim, run_cli
 
 RATE_HZ = 50
@@ -88,7 +93,8 @@ def _static_counts(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     )
 
 
-def test_saturation_coasts_and_never_reports_a_wrong_heading() -> None:
+@pytest.mark.parametrize("mag_saturated_too", [False, True])
+def test_a_knock_the_gyro_clips_is_never_reported(mag_saturated_too: bool) -> None:
     n = 40 * RATE_HZ
     mag, accel, gyro, _truth = _static_counts(n)
     rec = simulate("static-flat", rate_hz=float(RATE_HZ), duration_s=1.0, seed=3, noise_ut=0.0)
@@ -99,6 +105,8 @@ def test_saturation_coasts_and_never_reports_a_wrong_heading() -> None:
     mag[mag_sat, 0] = MAG_RANGE_COUNTS
     gyro_sat = slice(30 * RATE_HZ, 30 * RATE_HZ + 5)
     gyro[gyro_sat, 2] = GYRO_RANGE_COUNTS
+    if mag_saturated_too:  # nothing can check the coast during the burst
+        mag[gyro_sat, 0] = MAG_RANGE_COUNTS
     compass = FirmwareCompass(rate_hz=RATE_HZ, filter_on=True, tilt="fused", runtime_fit=False)
     compass.set_stored_calibration(board.hard_iron_ut, board.soft_iron_inverse)
     out = compass.update_batch(mag, accel, gyro)
@@ -114,7 +122,9 @@ def test_saturation_coasts_and_never_reports_a_wrong_heading() -> None:
     # the saturated magnetometer: the heading coasts on the gyroscope, valid and unchanged
     assert valid[mag_sat].all()
     assert np.max(np.abs((heading[mag_sat] - before + 180) % 360 - 180)) < 0.5
-    # the saturated gyroscope: no heading during the burst and the recovery that follows ...
+    # the clipped gyroscope turned the estimate 40 deg a sample while the unit stood still: the
+    # magnetometer shows it (or, saturated too, cannot check it), so no heading during the
+    # burst and the recovery that follows ...
     assert not valid[gyro_sat].any()
     assert np.all(np.asarray(out.status)[gyro_sat] == SampleStatus.SATURATED)
     invalid_after = np.nonzero(~valid[gyro_sat.stop :])[0]
@@ -127,6 +137,85 @@ def test_saturation_coasts_and_never_reports_a_wrong_heading() -> None:
     assert np.all(np.isfinite(heading[valid])) and np.all(
         (heading[valid] >= 0) & (heading[valid] < 360)
     )
+
+
+_FLAT_FIELD_UT = (14.0, 50.9)  # horizontal, down (Tampere-like)
+
+
+def _flat_turn(rate_dps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A level unit turning about the vertical at rate_dps (heading rate, one value per sample,
+    the mean over the interval before it, as the part's output filter gives): noise-free counts
+    mag, accel, gyro (clipped at the range) and the true heading (deg)."""
+    heading = 30.0 + np.cumsum(rate_dps) / RATE_HZ
+    psi = np.radians(heading)
+    h_ut, down_ut = _FLAT_FIELD_UT
+    # device frame (x forward, y left, z up): the field of a level unit at heading psi
+    field = np.stack([h_ut * np.cos(psi), h_ut * np.sin(psi), np.full_like(psi, -down_ut)], 1)
+    mag = np.rint(field / MAG_UT_PER_COUNT).astype(np.int16)
+    accel = np.tile(np.array([0, 0, 1024], dtype=np.int16), (rate_dps.size, 1))
+    w_z = np.clip(np.rint(-rate_dps / GYRO_DPS_PER_COUNT), -GYRO_RANGE_COUNTS, GYRO_RANGE_COUNTS)
+    gyro = np.zeros((rate_dps.size, 3), dtype=np.int16)
+    gyro[:, 2] = w_z.astype(np.int16)
+    return mag, accel, gyro, heading % 360.0
+
+
+def _run_flat(rate_dps: np.ndarray):
+    mag, accel, gyro, truth = _flat_turn(rate_dps)
+    compass = FirmwareCompass(rate_hz=RATE_HZ, filter_on=True, tilt="fused", runtime_fit=False)
+    compass.set_stored_calibration(np.zeros(3), np.eye(3))
+    out = compass.update_batch(mag, accel, gyro)
+    err = (np.asarray(out.heading_deg) - truth + 180.0) % 360.0 - 180.0
+    clipped = np.any(np.abs(gyro.astype(np.int32)) >= GYRO_RANGE_COUNTS, axis=1)
+    return out, err, clipped
+
+
+def _flick_rate_dps(peak_dps: float, duration_s: float) -> np.ndarray:
+    """10 s still, a flick out and back (angle A sin^2(pi x), peak rate pi A / T) as interval
+    means, then 5 s still."""
+    t = np.arange(1, int((15.0 + duration_s) * RATE_HZ) + 1) / RATE_HZ
+    amplitude = peak_dps * duration_s / np.pi
+    x = np.clip((t - 10.0) / duration_s, 0.0, 1.0)
+    angle = amplitude * np.sin(np.pi * x) ** 2
+    return np.diff(np.concatenate([[0.0], angle])) * RATE_HZ
+
+
+def test_a_clipped_flick_is_coasted_and_reported() -> None:
+    """A flick peaking just beyond the range (the clipped samples turn the estimate by a little
+    less than the unit turned): the heading is reported through it, the clipped samples flagged
+    saturated, and what is reported is right; the recovery pulls it back."""
+    out, err, clipped = _run_flat(_flick_rate_dps(2100.0, 0.4))
+    valid = np.asarray(out.heading_valid, dtype=bool)
+    saturated = np.asarray(out.saturated, dtype=bool)
+    first = int(np.argmax(clipped))
+    print(f"{clipped.sum()} clipped samples; error through the flick and 1 s after: max "
+          f"{np.max(np.abs(err[first - 10 : first + RATE_HZ])):.2f} deg")  # fmt: skip
+    assert 1 <= clipped.sum() <= 5
+    assert np.array_equal(saturated, clipped)
+    assert valid[5 * RATE_HZ :].all()
+    assert np.max(np.abs(err[5 * RATE_HZ :])) < 3.0
+    assert np.max(np.abs(err[first + RATE_HZ :])) < 0.5
+
+
+def test_a_clip_longer_than_the_bound_is_withheld() -> None:
+    """Just beyond the range for 0.3 s: each sample misses a fraction of a degree, which no
+    reference shows yet, but the rotation beyond the range is unmeasured: after 0.1 s of
+    clipped samples the heading is withheld until the accelerometer and the magnetometer agree
+    again, and then right."""
+    rate = np.zeros(20 * RATE_HZ)
+    rate[10 * RATE_HZ : int(10.3 * RATE_HZ)] = 2010.0
+    out, err, clipped = _run_flat(rate)
+    valid = np.asarray(out.heading_valid, dtype=bool)
+    first = int(np.argmax(clipped))
+    bound = int(0.1 * RATE_HZ)
+    assert clipped.sum() == int(0.3 * RATE_HZ)
+    assert valid[first : first + bound].all()  # within the bound: coasted and reported
+    assert np.max(np.abs(err[first : first + bound])) < 1.0
+    assert not valid[first + bound : first + clipped.sum()].any()
+    assert np.all(np.asarray(out.status)[first + bound : first + clipped.sum()]
+                  == SampleStatus.SATURATED)  # fmt: skip
+    back = first + clipped.sum() + int(np.argmax(valid[first + clipped.sum() :]))
+    assert back - first < 2 * RATE_HZ
+    assert valid[back:].all() and np.max(np.abs(err[back:])) < 3.0
 
 
 def test_random_and_extreme_counts_never_give_a_nan_valid_heading() -> None:

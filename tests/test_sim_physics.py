@@ -7,13 +7,15 @@ import time
 import numpy as np
 import pytest
 
-from firmware_sim.device.native import FirmwareCompass
+from firmware_sim.device.native import FirmwareCompass, fxas21002_odr_code
 from firmware_sim.world.board import BoardDistortion, radio_duty
 from firmware_sim.world.physics import (
     SCENARIOS,
     TAMPERE,
     Location,
+    Simulator,
     earth_field,
+    gyro_odr_hz,
     simulate,
     to_counts,
     wmm_model,
@@ -89,9 +91,11 @@ def test_accelerometer_reads_g_up_at_rest(scenario: str) -> None:
 
 
 def _integrate_gyro(gyro: np.ndarray, dt: float, r0: np.ndarray) -> np.ndarray:
+    """Each sample's rate over the interval before it (the part's output is the mean rate over
+    its last output period, physics.py)."""
     r = r0.copy()
-    for k in range(gyro.shape[0] - 1):
-        w = 0.5 * (gyro[k] + gyro[k + 1]) * dt
+    for k in range(1, gyro.shape[0]):
+        w = gyro[k] * dt
         angle = np.linalg.norm(w)
         if angle > 0:
             axis = w / angle
@@ -119,6 +123,51 @@ def test_gyro_integrates_to_the_orientation_change(scenario: str) -> None:
     print(f"{scenario}: rotated {total_deg:.0f} deg in 10 s, gyro integration error {err_deg:.3f}")
     assert total_deg > 45.0
     assert err_deg < 0.5
+
+
+def _one_step_errors_deg(gyro: np.ndarray, dt: float, rot: np.ndarray) -> np.ndarray:
+    """Angle between rot[k] and rot[k - 1] turned by gyro[k] for dt (the body-frame rotation)."""
+    out = np.empty(gyro.shape[0] - 1)
+    for k in range(1, gyro.shape[0]):
+        w = gyro[k] * dt
+        angle = float(np.linalg.norm(w))
+        kx = np.zeros((3, 3))
+        if angle > 0:
+            a = w / angle
+            kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        step = np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * (kx @ kx)
+        delta = (rot[k - 1] @ step).T @ rot[k]
+        out[k - 1] = np.degrees(np.arccos(np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0)))
+    return out
+
+
+def test_the_gyro_reads_the_mean_rate_over_its_last_output_period() -> None:
+    """The part's output low-pass (about half an output period of group delay): a sample is the
+    constant rate that turns the orientation one period earlier into this one, so one step of
+    each sample's rate from the previous sample's orientation lands on this one (at 50 Hz,
+    where the rate at the instant leads by half a sample and misses by degrees in a flick)."""
+    rate = 50.0
+    rec = simulate("fast-wrist", rate_hz=rate, duration_s=30, seed=1, board=BoardDistortion.none(),
+                   gyro_noise_radps=0.0)  # fmt: skip
+    rot = rec.truth.rotation
+    err_deg = _one_step_errors_deg(rec.gyro_radps, 1.0 / rate, rot)
+    # at the instant (no sample rate given), the same step misses in fast motion
+    instant = Simulator("fast-wrist", seed=1, board=BoardDistortion.none(), gyro_noise_radps=0.0)
+    w_now = instant.sample(rec.t_s, np.arange(len(rec))).gyro_radps
+    miss_deg = _one_step_errors_deg(w_now, 1.0 / rate, rot)
+    peak_dps = np.degrees(np.max(np.linalg.norm(rec.gyro_radps, axis=1)))
+    print(f"peak {peak_dps:.0f} deg/s; one-sample step error: filtered max {err_deg.max():.3f} "
+          f"deg, at the instant max {miss_deg.max():.2f} deg")  # fmt: skip
+    assert peak_dps > 1000.0
+    assert err_deg.max() < 0.05
+    assert miss_deg.max() > 1.0
+
+
+def test_the_gyro_output_rate_is_the_one_the_firmware_configures() -> None:
+    """The filter's period is the FXAS21002C ODR the driver selects (not the stream's rate)."""
+    odr_of_code = {2: 200.0, 3: 100.0, 4: 50.0, 5: 25.0, 6: 12.5}
+    for rate in range(1, 201):
+        assert gyro_odr_hz(rate) == odr_of_code[fxas21002_odr_code(rate)], rate
 
 
 def test_field_magnitude_and_dip_match_the_wmm() -> None:

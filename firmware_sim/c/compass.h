@@ -50,7 +50,7 @@
 extern "C" {
 #endif
 
-#define COMPASS_ABI_VERSION 5u /* bump on any change of a struct or signature of the module */
+#define COMPASS_ABI_VERSION 6u /* bump on any change of a struct or signature of the module */
 
 typedef enum {
     COMPASS_CAL_NONE = 0,

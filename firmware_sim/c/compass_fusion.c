@@ -58,10 +58,25 @@ static void still_broken(compass_fusion_t *f)
     f->bias_block_radps[0] = f->bias_block_radps[1] = f->bias_block_radps[2] = 0.0f;
 }
 
+static void end_recovery(compass_fusion_t *f)
+{
+    f->recovering = 0;
+    f->coast_lost = 0;
+    f->clipped_samples = 0;
+}
+
+/* A check during a recovery showed the coasted estimate wrong (or unbounded). */
+static void coast_check(compass_fusion_t *f, int wrong)
+{
+    if (f->recovering && wrong) {
+        f->coast_lost = 1;
+    }
+}
+
 void compass_fusion_restart(compass_fusion_t *f)
 {
     f->initialised = 0;
-    f->recovering = 0;
+    end_recovery(f);
     still_broken(f);
     start_ramp(f, COMPASS_FUSION_STARTUP_S);
 }
@@ -346,6 +361,7 @@ static void accel_correction(compass_fusion_t *f, const compass_fusion_input_t *
     feedback(in->a_hat, up_est, e);
     /* a rejected sample counts towards the timeout, whichever gate refused it */
     accept = fabsf(in->a_norm_g - 1.0f) <= COMPASS_FUSION_ACCEL_NORM_GATE;
+    coast_check(f, accept && dot(e, e) > COMPASS_FUSION_COAST_CHECK_SIN2);
     if (!rejection(f, &f->accel_trigger, &f->accel_trusted, accept)) {
         e[0] = e[1] = e[2] = 0.0f;
         return;
@@ -367,6 +383,7 @@ static void mag_correction(compass_fusion_t *f, const compass_fusion_input_t *in
     b_norm = sqrtf(dot(in->field_ut, in->field_ut));
     cross(up_est, in->field_ut, west);
     if (!(b_norm > 1.0e-3f) || !normalise(west)) {
+        coast_check(f, in->gyro_saturated); /* a (near) vertical field checks no heading */
         return;
     }
     down_ut = -dot(in->field_ut, up_est);
@@ -400,6 +417,8 @@ static void mag_correction(compass_fusion_t *f, const compass_fusion_input_t *in
      * from a sample in motion, until the timeout) and the correction keeps the start-up gain
      * after the ramp (the magnetometer, unlike the accelerometer, sees no linear acceleration;
      * the correction is about the vertical, the tilt keeps the normal gain). */
+    coast_check(f, disturbed ? in->gyro_saturated
+                              : dot(e, e) > COMPASS_FUSION_COAST_CHECK_SIN2);
     settled = f->heading_agreed >= COMPASS_FUSION_AGREE_SAMPLES;
     if (!settled) {
         f->heading_agreed = dot(e, e) <= COMPASS_FUSION_AGREE_SIN2 ? f->heading_agreed + 1u : 0u;
@@ -466,7 +485,7 @@ static void check_recovered(compass_fusion_t *f, const float ea[3], const float 
     if (out->accel_used && out->mag_used && dot(ea, ea) <= COMPASS_FUSION_AGREE_SIN2 &&
         dot(em, em) <= COMPASS_FUSION_AGREE_SIN2) {
         if (++f->agree_samples >= COMPASS_FUSION_AGREE_SAMPLES) {
-            f->recovering = 0;
+            end_recovery(f);
         }
     } else {
         f->agree_samples = 0;
@@ -482,7 +501,7 @@ static void ramp_down(compass_fusion_t *f)
     if (f->ramped_gain <= COMPASS_FUSION_GAIN) {
         f->ramped_gain = COMPASS_FUSION_GAIN;
         f->ramping = 0;
-        f->recovering = 0;
+        end_recovery(f);
         /* the dip learned during the ramp was measured against a tilt still settling (a first
          * sample taken in motion can be tens of degrees off): learn it again from here, or it
          * marks the settled field as disturbed until the rejection timeout */
@@ -534,8 +553,15 @@ void compass_fusion_update(compass_fusion_t *f, const compass_fusion_input_t *in
     memset(out, 0, sizeof(*out));
     if (in->gyro_saturated) {
         /* the rotation is known only in part (the clipped axis at least its range): coast on
-         * it, correct hard afterwards, report nothing until the references agree again */
+         * it and correct hard afterwards (Fusion's recovery: a high gain for a short time).
+         * The coasted heading is reported unless a check shows it wrong (coast_check) or the
+         * clip lasts longer than the unmeasured rotation can be bounded */
         f->recovering = 1;
+        if (f->clipped_samples < 0xFFFFu) {
+            f->clipped_samples++;
+        }
+        coast_check(f, (float)f->clipped_samples > COMPASS_FUSION_COAST_MAX_S * rate_of(f) ||
+                           in->field_ut == NULL);
         still_broken(f);
         start_ramp(f, COMPASS_FUSION_RECOVERY_S);
     }
@@ -589,7 +615,8 @@ void compass_fusion_update(compass_fusion_t *f, const compass_fusion_input_t *in
     }
     angles(r, out);
     out->recovering = f->recovering;
-    out->valid = (uint8_t)(f->initialised && !f->recovering);
+    out->coast_lost = f->coast_lost;
+    out->valid = (uint8_t)(f->initialised && !f->coast_lost);
 }
 
 #else  /* !USE_COMPASS */

@@ -31,6 +31,21 @@ extern "C" {
                                               3 deg (sin^2) ... */
 #define COMPASS_FUSION_AGREE_SAMPLES 3u    /* ... for this many samples in a row (also: the
                                               heading has settled after a start) */
+/* Through a gyro saturation the estimate coasts on the clipped rate and its heading is reported
+ * (the sample flagged saturated) while the checks below defend it; once one shows the coast
+ * wrong, or cannot run on a clipped sample, the heading is withheld until the recovery ends
+ * (both corrections agree again). The checks, on every sample of the recovery:
+ * - the magnetometer's heading error (through the estimated tilt) and the accelerometer's tilt
+ *   error, each where its gates accept the sample, beyond COMPASS_FUSION_COAST_CHECK_SIN2;
+ * - a clipped sample without a usable, undisturbed field: nothing checks the rotation the gyro
+ *   did not measure;
+ * - more clipped samples than this since the recovery began: the rotation beyond the range is
+ *   unmeasured, and a slow excess (a few deg/s beyond 2,000) adds up unseen by the 10 deg check
+ *   (5 samples at 50 Hz; fast-wrist's flicks clip 1-2 samples at a time). */
+#define COMPASS_FUSION_COAST_MAX_S 0.1f
+#define COMPASS_FUSION_COAST_CHECK_SIN2 0.00760f /* 5 deg: a coast this far off is wrong (a
+                                                    clipped 200 Hz sample of a knock turns the
+                                                    estimate by 10 deg) */
 #define COMPASS_FUSION_SNAP_MAX_RADPS 0.35f /* a new calibration's heading snap waits until the
                                                body turns slower than this (20 deg/s) */
 /* Acceleration rejection: by |a| only. An angle gate against the estimate (Fusion's) selects
@@ -86,6 +101,7 @@ typedef struct {
     uint8_t valid;       /* 1: heading_deg is an orientation estimate to report */
     uint8_t recovering;  /* 1: after a saturated gyro sample, until the accelerometer and the
                             magnetometer agree with the estimate again (or the ramp ends) */
+    uint8_t coast_lost;  /* 1: recovering, and a check showed the coast wrong (not valid) */
     uint8_t accel_used, mag_used; /* this sample's corrections (0: rejected or not usable) */
 } compass_fusion_output_t;
 
@@ -103,7 +119,7 @@ typedef struct {
     uint32_t reference_samples; /* samples in the learned reference (fast start) */
     uint8_t initialised;       /* 1: q holds an estimate */
     uint8_t ramping;           /* 1: start-up or recovery gain */
-    uint8_t recovering;        /* 1: recovery after gyro saturation (heading not valid) */
+    uint8_t recovering;        /* 1: recovery after gyro saturation (the estimate coasts) */
     uint8_t accel_trusted;     /* 1: rejection timed out, the accelerometer is trusted again */
     uint8_t mag_trusted;       /* 1: rejection timed out, the magnetometer is trusted again */
     uint8_t agree_samples;     /* recovery: samples in a row whose corrections agree */
@@ -112,6 +128,9 @@ typedef struct {
                                   recovery, up to
                                   COMPASS_FUSION_AGREE_SAMPLES (settled) */
     uint8_t bias_pending;      /* 1: bias_pending_radps holds a still block not yet learned */
+    uint8_t coast_lost;        /* 1: recovering and a check showed the coast wrong: the heading
+                                  is withheld until the recovery ends */
+    uint16_t clipped_samples;  /* saturated gyro samples since the recovery began (capped) */
     float bias_block_radps[3];   /* sum of the still block being collected */
     float bias_pending_radps[3]; /* sum of the last complete still block */
     uint32_t bias_samples;       /* samples learned into the bias (fast start), capped */

@@ -73,7 +73,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-ABI_VERSION = 5  # must equal COMPASS_ABI_VERSION in firmware_sim/c/compass.h
+ABI_VERSION = 6  # must equal COMPASS_ABI_VERSION in firmware_sim/c/compass.h
 _CELLS = 7  # 7x7x7 measurement buffer (compass_buffer.h COMPASS_CELLS_PER_AXIS)
 _FIFO_LEN = HEADINGS_PER_PACKET
 _PACKET_LEN = HEADING_PACKET_LENGTH

@@ -11,7 +11,15 @@ at a time (small caches inside).
 Frames (see scenarios.py): device x forward, y left, z up; world NWU aligned with magnetic north.
 - accelerometer: specific force in the device frame, f = R^T (a_world + g up): flat and still
   reads +9.80665 m/s^2 on z (through the board's accelerometer errors, if it has any);
-- gyroscope: body rates (right-hand rule, rad/s) with R' = R [w]x, plus the board's bias;
+- gyroscope: body rates (right-hand rule, rad/s) with R' = R [w]x, plus the board's bias. With
+  a sample rate (`rate_hz` > 0) through the part's output low-pass: the FXAS21002C's digital
+  filter cuts off at ODR / 3.125 with the CTRL_REG0 bandwidth bits the firmware writes (00;
+  datasheet, CTRL_REG0 BW table: 256 Hz at 800 Hz ODR ... 4 Hz at 12.5 Hz), whose low-frequency
+  group delay as a single pole is 1 / (2 pi ODR / 3.125) = 0.497 output periods. Modelled as the
+  mean body rate over the last output period (the constant rate that turns the orientation one
+  period ago into today's): a group delay of exactly half a period, -3 dB at 0.44 ODR, and the
+  rate stays an element-wise function of the sample time. The datasheet gives no group delay
+  figure; this is the estimate. Without a rate, the rate at the instant;
 - magnetometer: Br = W Bc + V + radio interference + noise (uT), Bc = R^T (Earth + magnet);
 - heading: magnetic heading of x, clockwise from magnetic north, [0, 360).
 
@@ -59,6 +67,7 @@ __all__ = [
     "Simulator",
     "Truth",
     "earth_field",
+    "gyro_odr_hz",
     "simulate",
     "to_counts",
     "wmm_model",
@@ -75,6 +84,10 @@ Int16Array = npt.NDArray[np.int16]
 DEFAULT_ACCEL_NOISE_MPS2 = 0.012
 #: Gyroscope noise (FXAS21002C 0.025 dps/sqrt(Hz) at ~100 Hz bandwidth).
 DEFAULT_GYRO_NOISE_RADPS = 0.0045
+
+#: FXAS21002C output data rates the firmware's driver uses (datasheet: 12.5-800 Hz; the driver
+#: picks the slowest at or above the stream's rate, at most 200 Hz).
+GYRO_ODRS_HZ = (12.5, 25.0, 50.0, 100.0, 200.0)
 
 _NOISE_BLOCK = 1024
 _NOISE_COLUMNS = 9  # mag xyz, accel xyz, gyro xyz
@@ -240,6 +253,26 @@ def _vee_skew(m: FloatArray) -> FloatArray:
     )
 
 
+def _rotation_vector(m: FloatArray) -> FloatArray:
+    """Axis x angle (rad) of (N, 3, 3) rotation matrices (angles below pi)."""
+    cos_angle = np.clip(0.5 * (np.trace(m, axis1=1, axis2=2) - 1.0), -1.0, 1.0)
+    angle = np.arccos(cos_angle)
+    sin_angle = np.sin(angle)
+    # angle / sin(angle), 1 + angle^2 / 6 near zero (where the skew part is the vector itself)
+    k = np.where(sin_angle > 1e-6, angle / np.maximum(sin_angle, 1e-300), 1.0 + angle**2 / 6.0)
+    return _vee_skew(m) * k[:, None]
+
+
+def gyro_odr_hz(rate_hz: float) -> float:
+    """The FXAS21002C output data rate the firmware's driver selects for a stream at rate_hz
+    (compass_driver.c: the slowest of the part's 12.5-800 Hz ODRs at or above the rate, at most
+    200 Hz)."""
+    for odr_hz in GYRO_ODRS_HZ:
+        if rate_hz <= odr_hz:
+            return odr_hz
+    return GYRO_ODRS_HZ[-1]
+
+
 class Simulator:
     """The physics of one unit (scenario + board + place), evaluated at any sample times.
 
@@ -296,10 +329,17 @@ class Simulator:
         h = _DIFF_STEP_S
         # one call per scenario function (its fixed cost dominates small requests); the
         # functions are element-wise in time, so this equals three separate calls
-        rots = sc.orientation(np.concatenate([t, t - h, t + h]))
-        rot = rots[:n]
-        rel = np.swapaxes(rots[n : 2 * n], -1, -2) @ rots[2 * n :]
-        omega = _vee_skew(rel) / (2.0 * h)
+        if rate_hz > 0:
+            # the gyroscope's output filter: the mean body rate over its last output period
+            period_s = 1.0 / gyro_odr_hz(rate_hz)
+            rots = sc.orientation(np.concatenate([t, t - period_s]))
+            rot = rots[:n]
+            omega = _rotation_vector(np.swapaxes(rots[n:], -1, -2) @ rot) / period_s
+        else:
+            rots = sc.orientation(np.concatenate([t, t - h, t + h]))
+            rot = rots[:n]
+            rel = np.swapaxes(rots[n : 2 * n], -1, -2) @ rots[2 * n :]
+            omega = _vee_skew(rel) / (2.0 * h)
         ha = _ACCEL_STEP_S
         pos = sc.position_m(np.concatenate([t + ha, t, t - ha]))
         acc_world = (pos[:n] - 2.0 * pos[n : 2 * n] + pos[2 * n :]) / (
