@@ -21,8 +21,11 @@ the true body rate is below 3 deg/s, moving otherwise. Algorithms, on the same q
 - the thesis's formulas, ideal: accelerometer tilt (eqs. 4, 6), tilt compensation (eq. 8) and
   atan2 in double precision on the truly calibrated field, no filter.
 A sample without a valid heading counts as a 180 degree error (and is counted).
-Also: the time after a stream start (static-flat after the figure-eight; ours: the compass
-restarted, keeping its fit; Fusion: restarted) until the trailing 1 s RMS stays under 2 degrees,
+Through gyro clips (fast-wrist): the error of the headings reported on the samples with a
+gyro axis at its range and in the second after each (the fused filter's recovery), and how
+many had none. Also: the time after a stream start (static-flat after the figure-eight; ours:
+the compass restarted, keeping its fit; Fusion: restarted) until the trailing 1 s RMS stays
+under 2 degrees,
 and the hard-iron step recovery of firmware_sim/device/heading_accuracy.py per tilt mode, from a
 factory-fresh unit and with the board's true calibration stored (the runtime fit on top).
 """
@@ -51,6 +54,7 @@ from firmware_sim.world.physics import SensorCounts, Truth, simulate
 from protocol.scales import (
     ACCEL_MPS2_PER_COUNT,
     GYRO_DPS_PER_COUNT,
+    GYRO_RANGE_COUNTS,
     MAG_UT_PER_COUNT,
     STANDARD_GRAVITY_MPS2,
 )
@@ -70,6 +74,7 @@ SCENARIOS: tuple[tuple[str, str, float], ...] = (
     ("magnet-approach", "magnet-approach", 80.0),
 )
 SETTLE_DEG = 2.0
+AFTER_CLIP_S = 1.0  # the fused filter's recovery ramp after a saturated gyro sample
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,8 @@ class Session:
     gyro_true_dps: FloatArray  # the gyroscope with the board's true bias removed
     scored: npt.NDArray[np.bool_]
     still: npt.NDArray[np.bool_]
+    clipped: npt.NDArray[np.bool_]  # a gyro axis at its range limit
+    after_clip: npt.NDArray[np.bool_]  # within AFTER_CLIP_S after a clipped sample, not clipped
 
 
 def _rate_dps(truth: Truth) -> FloatArray:
@@ -94,6 +101,16 @@ def _rate_dps(truth: Truth) -> FloatArray:
     return np.concatenate([rate[:1], rate])
 
 
+def _clip_masks(
+    gyro_counts: npt.NDArray[np.int16],
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    clipped = np.any(np.abs(gyro_counts.astype(np.int32)) >= GYRO_RANGE_COUNTS, axis=1)
+    after = np.zeros(clipped.size, dtype=bool)
+    for i in np.flatnonzero(clipped):
+        after[i + 1 : i + 1 + round(AFTER_CLIP_S * RATE_HZ)] = True
+    return clipped, after & ~clipped
+
+
 def session(scenario: str, duration_s: float, seed: int, prefix_s: float = CAL_PREFIX_S) -> Session:
     board = BoardDistortion.for_unit(seed)
     prefix = simulate("figure-eight", rate_hz=RATE_HZ, duration_s=prefix_s, seed=seed,
@@ -101,6 +118,7 @@ def session(scenario: str, duration_s: float, seed: int, prefix_s: float = CAL_P
     rec = simulate(scenario, rate_hz=RATE_HZ, duration_s=duration_s, seed=seed + 1000,
                    board=board, noise_ut=0.35)  # fmt: skip
     counts = rec.counts()
+    clipped, after_clip = _clip_masks(counts.gyro)
     scored = np.zeros(len(rec), dtype=bool)
     scored[round(SKIP_S * RATE_HZ) :] = True
     return Session(
@@ -111,6 +129,8 @@ def session(scenario: str, duration_s: float, seed: int, prefix_s: float = CAL_P
         gyro_true_dps=counts.gyro * GYRO_DPS_PER_COUNT - np.degrees(board.gyro_bias_radps),
         scored=scored,
         still=_rate_dps(rec.truth) < STILL_DPS,
+        clipped=clipped,
+        after_clip=after_clip,
     )
 
 
@@ -301,6 +321,11 @@ def measure(seeds: list[int]) -> list[dict[str, object]]:
             a: {"still": [], "moving": []} for a in algos
         }
         invalid: dict[str, int] = dict.fromkeys(algos, 0)
+        # through gyro clips: the errors of the samples reported, and how many were withheld
+        clip_errs: dict[str, dict[str, list[FloatArray]]] = {
+            a: {"clipped": [], "after": []} for a in algos
+        }
+        clip_withheld: dict[str, dict[str, int]] = {a: {"clipped": 0, "after": 0} for a in algos}
         scored_n = 0
         for seed in seeds:
             s = session(scenario, duration_s, seed)
@@ -311,6 +336,10 @@ def measure(seeds: list[int]) -> list[dict[str, object]]:
                 invalid[name] += int(np.sum(~np.isfinite(h) & s.scored))
                 errs[name]["still"].append(e[s.scored & s.still])
                 errs[name]["moving"].append(e[s.scored & ~s.still])
+                for part, mask in (("clipped", s.clipped), ("after", s.after_clip)):
+                    m = s.scored & mask
+                    clip_errs[name][part].append(e[m & np.isfinite(h)])
+                    clip_withheld[name][part] += int(np.sum(m & ~np.isfinite(h)))
         for name in algos:
             still = np.concatenate(errs[name]["still"])
             moving = np.concatenate(errs[name]["moving"])
@@ -319,6 +348,15 @@ def measure(seeds: list[int]) -> list[dict[str, object]]:
                 "still_n": int(still.size), "moving_n": int(moving.size),
                 "still": stats(still), "moving": stats(moving),
                 "invalid": invalid[name], "scored": scored_n,
+            })  # fmt: skip
+        for name in algos:
+            clip = {part: np.concatenate(clip_errs[name][part]) for part in ("clipped", "after")}
+            if clip["clipped"].size + clip_withheld[name]["clipped"] == 0:
+                continue  # no gyro clip in this scenario (or the algorithm has no gyroscope)
+            rows.append({
+                "kind": "gyro-clip", "scenario": label, "algorithm": name,
+                **{part: {"reported": int(clip[part].size), "withheld": clip_withheld[name][part],
+                          **stats(clip[part])} for part in ("clipped", "after")},
             })  # fmt: skip
         print(f"  {label} done", file=sys.stderr, flush=True)
     starts = [stream_start(seed) for seed in seeds]
@@ -355,6 +393,23 @@ def markdown(rows: list[dict[str, object]], seeds: list[int]) -> str:
                 f"| {r['scenario']} | {r['algorithm']} | {_fmt(r['still'])} "  # type: ignore[arg-type]
                 f"| {_fmt(r['moving'])} | {r['still_n']} / {r['moving_n']} "  # type: ignore[arg-type]
                 f"| {r['invalid']} of {r['scored']} |"
+            )
+    lines += [
+        "",
+        "Through gyro clips: the samples with a gyro axis at its range, and the "
+        f"{AFTER_CLIP_S:g} s after each; RMS / p95 / max of the error of the headings "
+        "reported, and how many samples had none:",
+        "",
+        "| scenario | algorithm | clipped: reported, withheld | clipped: RMS / p95 / max "
+        "| after: reported, withheld | after: RMS / p95 / max |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["kind"] == "gyro-clip":
+            c, a = r["clipped"], r["after"]
+            lines.append(
+                f"| {r['scenario']} | {r['algorithm']} | {c['reported']}, {c['withheld']} "  # type: ignore[index]
+                f"| {_fmt(c)} | {a['reported']}, {a['withheld']} | {_fmt(a)} |"  # type: ignore[arg-type,index]
             )
     lines += [
         "",
