@@ -40,7 +40,7 @@ extern "C" {
  * - a clipped sample without a usable, undisturbed field: nothing checks the rotation the gyro
  *   did not measure;
  * - more clipped samples than this since the recovery began: the rotation beyond the range is
- *   unmeasured, and a slow excess (a few deg/s beyond 2,000) adds up unseen by the 10 deg check
+ *   unmeasured, and a slow excess (a few deg/s beyond 2,000) adds up unseen by the 5 deg check
  *   (5 samples at 50 Hz; fast-wrist's flicks clip 1-2 samples at a time). */
 #define COMPASS_FUSION_COAST_MAX_S 0.1f
 #define COMPASS_FUSION_COAST_CHECK_SIN2 0.00760f /* 5 deg: a coast this far off is wrong (a
