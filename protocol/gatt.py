@@ -22,6 +22,7 @@ __all__ = [
     "COMPASS_COMMAND",
     "COMPASS_CTRL",
     "COMPASS_DATA",
+    "COMPASS_INERTIAL_CALIBRATION",
     "COMPASS_INTERVAL",
     "COMPASS_RAW",
     "COMPASS_REFRESH",
@@ -121,6 +122,14 @@ COMPASS_CALIBRATION = Characteristic(
     48,
     48,
 )
+#: the accelerometer and gyroscope calibration (added within protocol version 1, section 9a)
+COMPASS_INERTIAL_CALIBRATION = Characteristic(
+    "compass_inertial_calibration",
+    "a4304100-d32b-4106-a889-69fcd3026dd6",
+    Property.READ | Property.WRITE,
+    54,
+    54,
+)
 COMPASS_STATUS = Characteristic(
     "compass_status", "f3a605da-c941-4c8e-9a08-a7f23df1ee33", Property.READ, 28, 28
 )
@@ -141,6 +150,7 @@ CHARACTERISTICS: tuple[Characteristic, ...] = (
     COMPASS_STATUS,
     COMPASS_COMMAND,
     COMPASS_REFRESH,
+    COMPASS_INERTIAL_CALIBRATION,
 )
 
 _BY_UUID = {c.uuid: c for c in CHARACTERISTICS}

@@ -250,6 +250,129 @@ def calibration_cases() -> list[Json]:
     ]
 
 
+# ----------------------------------------------------------------------------- inertial calibration
+
+_SIX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def inertial_bytes(
+    version: int,
+    accel_model: int,
+    gyro_model: int,
+    accel_bias: list[float],
+    scale_six: list[float],
+    gyro_bias: list[float],
+    reserved: int = 0,
+) -> bytes:
+    body = bytes((version, accel_model, gyro_model, reserved)) + b"".join(
+        _f32(v) for v in [*accel_bias, *scale_six, *gyro_bias]
+    )
+    assert len(body) == 52
+    return body + _u16(crc16_ccitt_false(body))
+
+
+def inertial_case(
+    name: str,
+    accel_model: int,
+    accel_bias: list[float],
+    scale: list[list[float]],
+    gyro_model: int,
+    gyro_bias: list[float],
+) -> Json:
+    accel_bias = [_as_f32(v) for v in accel_bias]
+    six = [_as_f32(scale[i][j]) for i, j in _SIX]
+    gyro_bias = [_as_f32(v) for v in gyro_bias]
+    data = inertial_bytes(1, accel_model, gyro_model, accel_bias, six, gyro_bias)
+    xx, yy, zz, xy, xz, yz = six
+    return {
+        "name": name,
+        "hex": data.hex(),
+        "accel_model": accel_model,
+        "accel_bias_mps2": accel_bias,
+        "accel_scale": [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]],
+        "accel_scale_six": six,
+        "gyro_model": gyro_model,
+        "gyro_bias_radps": gyro_bias,
+        "crc": int.from_bytes(data[52:54], "little"),
+    }
+
+
+def inertial_cases() -> list[Json]:
+    ident = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    zero = [0.0, 0.0, 0.0]
+    diag = [[1.0082, 0.0, 0.0], [0.0, 0.9931, 0.0], [0.0, 0.0, 1.0047]]
+    full = [[1.0082, 0.0031, -0.0042], [0.0031, 0.9931, 0.0017], [-0.0042, 0.0017, 1.0047]]
+    gyro = [0.0031, -0.0027, 0.0012]
+    return [
+        inertial_case("none (both parts model 0)", 0, zero, ident, 0, zero),
+        inertial_case("accelerometer only (model 7)", 7, [0.112, -0.064, 0.138], diag, 0, zero),
+        inertial_case("gyroscope only", 0, zero, ident, 1, gyro),
+        inertial_case("both (accelerometer model 10)", 10, [0.112, -0.064, 0.138], full, 1, gyro),
+    ]
+
+
+def inertial_invalid_cases() -> list[Json]:
+    case = inertial_cases()[3]
+    bias, six, gyro = case["accel_bias_mps2"], case["accel_scale_six"], case["gyro_bias_radps"]
+    good = bytes.fromhex(case["hex"])
+
+    def inv(data: bytes, kind: str, att: int, note: str) -> Json:
+        return {
+            "message": "inertial_calibration",
+            "hex": data.hex(),
+            "kind": kind,
+            "att_error": att,
+            "note": note,
+        }
+
+    scaled = list(six)
+    scaled[0] = 1.3
+    off = list(six)
+    off[3] = 0.1
+    return [
+        inv(good[:53], "length", 0x0D, "53 bytes"),
+        inv(good + b"\x00", "length", 0x0D, "55 bytes"),
+        inv(good[:52] + bytes((good[52] ^ 0x01, good[53])), "crc", 0x80, "CRC low bit flipped"),
+        inv(inertial_bytes(2, 10, 1, bias, six, gyro), "version", 0x80, "layout version 2"),
+        inv(inertial_bytes(1, 10, 1, bias, six, gyro, 1), "reserved", 0x80, "reserved byte 1"),
+        inv(inertial_bytes(1, 4, 1, bias, six, gyro), "range", 0x80, "accelerometer model 4"),
+        inv(inertial_bytes(1, 10, 2, bias, six, gyro), "range", 0x80, "gyroscope model 2"),
+        inv(
+            inertial_bytes(1, 10, 1, [math.nan, 0.0, 0.0], six, gyro),
+            "non_finite",
+            0x80,
+            "NaN accelerometer bias",
+        ),
+        inv(
+            inertial_bytes(1, 10, 1, [5.0, 0.0, 0.0], six, gyro),
+            "implausible",
+            0x80,
+            "accelerometer bias 5 m/s^2",
+        ),
+        inv(inertial_bytes(1, 10, 1, bias, scaled, gyro), "implausible", 0x80, "scale xx 1.3"),
+        inv(inertial_bytes(1, 10, 1, bias, off, gyro), "implausible", 0x80, "scale xy 0.1"),
+        inv(inertial_bytes(1, 7, 1, bias, six, gyro), "implausible", 0x80, "model 7, cross terms"),
+        inv(
+            inertial_bytes(1, 0, 1, bias, six, gyro),
+            "implausible",
+            0x80,
+            "accelerometer model 0 with a bias",
+        ),
+        inv(
+            inertial_bytes(1, 10, 1, bias, six, [0.6, 0.0, 0.0]),
+            "implausible",
+            0x80,
+            "gyroscope bias 0.6 rad/s",
+        ),
+        inv(
+            inertial_bytes(1, 10, 0, bias, six, gyro),
+            "implausible",
+            0x80,
+            "gyroscope model 0 with a bias",
+        ),
+    ]
+
+
 # ----------------------------------------------------------------------------- status
 
 
@@ -496,6 +619,7 @@ def invalid_cases() -> list[Json]:
         inv("command", b"\x04", "range", 0x80, "4"),
         inv("command", b"", "length", 0x0D, "empty"),
         inv("command", b"\x01\x01", "length", 0x0D, "2 bytes"),
+        *inertial_invalid_cases(),
     ]
 
 
@@ -511,6 +635,7 @@ def build() -> Json:
         "raw_frame": raw_cases(),
         "accel_frame": accel_cases(),
         "calibration": calibration_cases(),
+        "inertial_calibration": inertial_cases(),
         "status": status_cases(),
         "command": command_cases(),
         "crc16": crc_cases(),

@@ -27,6 +27,12 @@ from protocol.calibration import (
     Vector3,
     pack_calibration_fields,
 )
+from protocol.inertial_calibration import (
+    INERTIAL_CALIBRATION_LAYOUT_VERSION,
+    INERTIAL_CALIBRATION_LENGTH,
+    InertialCalibration,
+    pack_inertial_calibration_fields,
+)
 from protocol.control import (
     TILT_MODE_NAMES,
     AccelMode,
@@ -77,6 +83,8 @@ __all__ = [
     "FIT_ERROR_MAX_PCT",
     "HEADING_COUNTS_PER_TURN",
     "HEADING_PACKET_LENGTH",
+    "INERTIAL_CALIBRATION_LAYOUT_VERSION",
+    "INERTIAL_CALIBRATION_LENGTH",
     "OFFSET_MAX_UT",
     "RAW_HEADER_LENGTH",
     "RAW_RECORD_LENGTH",
@@ -93,6 +101,7 @@ __all__ = [
     "Command",
     "Ctrl",
     "HeadingPacket",
+    "InertialCalibration",
     "Interval",
     "Matrix3",
     "RawFrame",
@@ -105,6 +114,7 @@ __all__ = [
     "accel_batch_records",
     "accel_records_per_notification",
     "pack_calibration_fields",
+    "pack_inertial_calibration_fields",
     "raw_batch_records",
     "raw_records_per_notification",
 ]

@@ -62,7 +62,7 @@ def test_worked_examples_are_golden_vectors() -> None:
         hexstr = block.replace(" ", "")
         assert hexstr in known, block
         found += 1
-    assert found == 7  # data x3, raw, accel, calibration, status
+    assert found == 8  # data x3, raw, accel, calibration, inertial calibration, status
 
 
 def test_reference_c_code_in_the_spec(tmp_path: Path) -> None:

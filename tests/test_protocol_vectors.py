@@ -17,6 +17,7 @@ from protocol import (
     Ctrl,
     ErrorKind,
     HeadingPacket,
+    InertialCalibration,
     Interval,
     ProtocolError,
     RawFrame,
@@ -50,6 +51,7 @@ DECODERS: dict[str, Callable[[bytes], object]] = {
     "accel_frame_mps2": lambda b: AccelFrame.from_bytes(b, AccelMode.MPS2),
     "accel_frame_degrees": lambda b: AccelFrame.from_bytes(b, AccelMode.DEGREES),
     "calibration": Calibration.from_bytes,
+    "inertial_calibration": InertialCalibration.from_bytes,
     "status": Status.from_bytes,
     "command": Command.decode,
 }
@@ -68,6 +70,7 @@ def test_every_message_kind_has_vectors() -> None:
         "raw_frame",
         "accel_frame",
         "calibration",
+        "inertial_calibration",
         "status",
         "command",
         "crc16",
@@ -182,6 +185,42 @@ def test_calibration(case: dict[str, Any]) -> None:
     assert crc16_ccitt_false(data[:46]) == case["crc"]
     if case["model"] == 0:
         assert bytes(Calibration.none()) == data
+
+
+@pytest.mark.parametrize("case", cases("inertial_calibration"))
+def test_inertial_calibration(case: dict[str, Any]) -> None:
+    data = bytes.fromhex(case["hex"])
+    cal = InertialCalibration.from_bytes(data)
+    assert cal.accel_model == case["accel_model"]
+    assert list(cal.accel_bias_mps2) == case["accel_bias_mps2"]
+    assert [list(r) for r in cal.accel_scale] == case["accel_scale"]
+    assert list(cal.accel_scale_six) == case["accel_scale_six"]
+    assert cal.gyro_model == case["gyro_model"]
+    assert list(cal.gyro_bias_radps) == case["gyro_bias_radps"]
+    built = InertialCalibration.none()
+    if case["accel_model"]:
+        built = built.with_accel(
+            case["accel_bias_mps2"], case["accel_scale"], model=case["accel_model"]
+        )
+    if case["gyro_model"]:
+        built = built.with_gyro(case["gyro_bias_radps"])
+    assert bytes(built) == data
+    assert crc16_ccitt_false(data[:52]) == case["crc"]
+    if not case["accel_model"] and not case["gyro_model"]:
+        assert bytes(InertialCalibration.none()) == data
+
+
+def test_inertial_parts_are_replaced_one_at_a_time() -> None:
+    both = InertialCalibration.from_bytes(bytes.fromhex(VECTORS["inertial_calibration"][3]["hex"]))
+    new_gyro = both.with_gyro((0.01, 0.02, -0.03))
+    assert (new_gyro.accel_model, new_gyro.accel_bias_mps2, new_gyro.accel_scale) == (
+        both.accel_model,
+        both.accel_bias_mps2,
+        both.accel_scale,
+    )
+    ident = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    new_accel = both.with_accel((0.0, 0.0, 0.0), ident, model=7)
+    assert new_accel.gyro_bias_radps == both.gyro_bias_radps and new_accel.gyro_model == 1
 
 
 @pytest.mark.parametrize("case", cases("status"))
