@@ -27,12 +27,6 @@ from protocol.calibration import (
     Vector3,
     pack_calibration_fields,
 )
-from protocol.inertial_calibration import (
-    INERTIAL_CALIBRATION_LAYOUT_VERSION,
-    INERTIAL_CALIBRATION_LENGTH,
-    InertialCalibration,
-    pack_inertial_calibration_fields,
-)
 from protocol.control import (
     TILT_MODE_NAMES,
     AccelMode,
@@ -46,6 +40,12 @@ from protocol.heading import (
     HEADING_COUNTS_PER_TURN,
     HEADING_PACKET_LENGTH,
     HeadingPacket,
+)
+from protocol.inertial_calibration import (
+    INERTIAL_CALIBRATION_LAYOUT_VERSION,
+    INERTIAL_CALIBRATION_LENGTH,
+    InertialCalibration,
+    pack_inertial_calibration_fields,
 )
 from protocol.status import (
     STATUS_LENGTH,
