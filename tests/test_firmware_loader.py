@@ -31,7 +31,7 @@ i16 = st.integers(-32768, 32767)
 
 def test_abi_and_struct_sizes_match() -> None:
     lib = native._lib
-    assert lib.compass_abi_version() == native.ABI_VERSION == 5
+    assert lib.compass_abi_version() == native.ABI_VERSION == 6
     assert lib.compass_sizeof_output() == ctypes.sizeof(native._Output)
     assert lib.compass_sizeof_diagnostics() == ctypes.sizeof(native._Diagnostics)
     assert lib.compass_sizeof_fit_result() == ctypes.sizeof(native._FitResult)
@@ -46,7 +46,7 @@ def test_loader_errors_are_clear(monkeypatch: pytest.MonkeyPatch) -> None:
         native._find_library()
     monkeypatch.undo()
     monkeypatch.setattr(native, "ABI_VERSION", 99)
-    with pytest.raises(FirmwareError, match="ABI version 5 != 99"):
+    with pytest.raises(FirmwareError, match="ABI version 6 != 99"):
         native._load()
     monkeypatch.undo()
 

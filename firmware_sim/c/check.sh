@@ -149,7 +149,12 @@ PY
         awk '/compass_runtime_fit_attempt \[/ && !u { gsub(",", "", $1); u = $1 } END { printf "%.0f", u / 12000 }')
     echo "   fused compass_update: $fused_ir instructions per sample on average ($fit_ir of them the"
     echo "   runtime fit's attempts); limit 2000"
-    if [ "$fused_ir" -gt 2000 ]; then
+    valgrind --tool=callgrind --callgrind-out-file="$tmp/inertial.out" "$tmp/count" "$tmp/wrist.i16" \
+        fit_on fused 200 inertial >/dev/null 2>&1
+    inertial_ir=$(callgrind_annotate --inclusive=yes "$tmp/inertial.out" 2>/dev/null |
+        awk '/compass_update \[/ && !u { gsub(",", "", $1); u = $1 } END { printf "%.0f", u / 12000 }')
+    echo "   with a stored accelerometer and gyroscope calibration applied: $inertial_ir per sample"
+    if [ "$fused_ir" -gt 2000 ] || [ "$inertial_ir" -gt 2000 ]; then
         echo "FAIL: the fused compass_update costs more than 2000 instructions per sample" >&2
         exit 1
     fi

@@ -1,7 +1,7 @@
 /*
  * compass.c - the compass as a whole: settings, lifecycle and the per-sample update as a short
  * sequence of steps, each handing its part to one module (docs/algorithm.md §1 has the flow):
- * check the sample, tilt (compass_tilt.c), stored calibration (§4.1), buffer and runtime fit
+ * check the sample, the inertial calibration, tilt (compass_tilt.c), stored calibration (§4.1), buffer and runtime fit
  * (compass_buffer.c, compass_fit.c), heading (compass_heading.c), FIFO (compass_packets.c).
  * The register sequences are compass_driver.c's. C99, float only, no malloc, no globals, no
  * clock, no I/O except through compass_bus_t; all state in the caller's compass_state_t.
@@ -133,6 +133,12 @@ static void stored_cal_clear(compass_stored_cal_t *c)
     c->winv[0] = c->winv[4] = c->winv[8] = 1.0f;
 }
 
+static void inertial_cal_clear(compass_inertial_cal_t *c)
+{
+    memset(c, 0, sizeof(*c));
+    c->accel_scale[0] = c->accel_scale[4] = c->accel_scale[8] = 1.0f;
+}
+
 /* ---- lifecycle ------------------------------------------------------------------------------- */
 
 compass_status_t compass_init(compass_state_t *s, const compass_settings_t *settings)
@@ -165,6 +171,7 @@ compass_status_t compass_init(compass_state_t *s, const compass_settings_t *sett
     compass_runtime_fit_init(&s->fit, recal_interval(&s->settings));
     compass_fifo_init(&s->fifo);
     stored_cal_clear(&s->stored);
+    inertial_cal_clear(&s->inertial);
     return COMPASS_OK;
 }
 
@@ -341,6 +348,75 @@ compass_status_t compass_clear_stored_calibration(compass_state_t *s)
     return COMPASS_OK;
 }
 
+/* ---- stored inertial calibration (PROTOCOL.md section 9a) ------------------------------------ */
+
+/* Loose sanity bounds: the protocol's plausibility rules are far tighter; these only keep the
+ * arithmetic finite and the corrected counts in range. */
+#define COMPASS_INERTIAL_ACCEL_BIAS_MAX_MPS2 78.0f /* 8 g, the accelerometer's range */
+#define COMPASS_INERTIAL_GYRO_BIAS_MAX_RADPS 35.0f /* 2000 deg/s, the gyroscope's range */
+#define COMPASS_INERTIAL_SCALE_MAX 10.0f
+
+static int vec3_within(const float v[3], float limit)
+{
+    return compass_is_finite(v[0]) && compass_is_finite(v[1]) && compass_is_finite(v[2]) &&
+           fabsf(v[0]) <= limit && fabsf(v[1]) <= limit && fabsf(v[2]) <= limit;
+}
+
+static int accel_scale_valid(const float m[9])
+{
+    size_t i;
+    float det;
+    for (i = 0; i < 9u; i++) {
+        if (!compass_is_finite(m[i]) || fabsf(m[i]) > COMPASS_INERTIAL_SCALE_MAX) {
+            return 0;
+        }
+    }
+    det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6]) +
+          m[2] * (m[3] * m[7] - m[4] * m[6]);
+    return fabsf(det) >= 1.0e-3f;
+}
+
+compass_status_t compass_set_inertial_calibration(compass_state_t *s, const float accel_bias_mps2[3],
+                                                  const float accel_scale[9],
+                                                  const float gyro_bias_radps[3])
+{
+    const float k_accel = COMPASS_ACCEL_COUNTS_PER_G / COMPASS_STANDARD_GRAVITY_MPS2;
+    const float k_gyro = COMPASS_GYRO_COUNTS_PER_DPS / COMPASS_RAD_PER_DEG;
+    compass_inertial_cal_t c;
+    unsigned i;
+    if (s == NULL) {
+        return COMPASS_ERR_NULL;
+    }
+    if ((accel_bias_mps2 == NULL) != (accel_scale == NULL)) {
+        return COMPASS_ERR_NULL; /* the accelerometer part needs both or neither */
+    }
+    if ((accel_bias_mps2 != NULL && (!vec3_within(accel_bias_mps2,
+                                                  COMPASS_INERTIAL_ACCEL_BIAS_MAX_MPS2) ||
+                                     !accel_scale_valid(accel_scale))) ||
+        (gyro_bias_radps != NULL &&
+         !vec3_within(gyro_bias_radps, COMPASS_INERTIAL_GYRO_BIAS_MAX_RADPS))) {
+        return COMPASS_ERR_CALIBRATION;
+    }
+    inertial_cal_clear(&c);
+    if (accel_bias_mps2 != NULL) {
+        for (i = 0; i < 3u; i++) {
+            c.accel_bias_counts[i] = accel_bias_mps2[i] * k_accel;
+        }
+        memcpy(c.accel_scale, accel_scale, sizeof(c.accel_scale));
+        c.accel_on = 1;
+    }
+    if (gyro_bias_radps != NULL) {
+        for (i = 0; i < 3u; i++) {
+            c.gyro_bias_counts[i] = gyro_bias_radps[i] * k_gyro;
+        }
+        c.gyro_on = 1;
+    }
+    s->inertial = c;
+    compass_tilt_restart(&s->tilt); /* its filter holds angles of the old correction */
+    compass_fusion_restart(&s->fusion);
+    return COMPASS_OK;
+}
+
 /* Bc = W^-1 (Br - V) in counts, as float and rounded to int16 for the buffer. Returns 0 (and
  * 0 in bc_i16) where a component is out of int16 range. */
 static int stored_cal_apply(const compass_stored_cal_t *c, const int16_t mag[3], float bc[3],
@@ -378,7 +454,9 @@ static int stored_cal_apply(const compass_stored_cal_t *c, const int16_t mag[3],
 
 /* What the steps of one update hand on. */
 typedef struct {
-    float a_norm;     /* |accel|, counts */
+    float a[3];       /* the accelerometer after the inertial calibration, counts */
+    int16_t a_i16[3]; /* the same, rounded (the buffer's orientation cell) */
+    float a_norm;     /* |a|, counts */
     float bc[3];      /* the field after the stored calibration, counts */
     float f_ut[3];    /* the field after all calibration, uT */
     int16_t bc_i16[3];
@@ -415,6 +493,41 @@ static void step_check(compass_state_t *s, const int16_t mag[3], const int16_t a
         out->saturated = 1;
     }
     m->a_norm = compass_norm3_counts(accel);
+}
+
+static int16_t round_to_i16(float v)
+{
+    if (!(v > -32767.0f)) {
+        return -32767;
+    }
+    if (!(v < 32767.0f)) {
+        return 32767;
+    }
+    return (int16_t)(v >= 0.0f ? v + 0.5f : v - 0.5f);
+}
+
+/* Step 1b: the stored inertial calibration on the accelerometer, a = S (a_raw - b) (the
+ * gyroscope's bias comes off where its rate is used, gyro_radps). */
+static void step_inertial(const compass_state_t *s, const int16_t accel[3], sample_t *m)
+{
+    const compass_inertial_cal_t *c = &s->inertial;
+    unsigned r;
+    if (!c->accel_on) {
+        for (r = 0; r < 3u; r++) {
+            m->a[r] = (float)accel[r];
+            m->a_i16[r] = accel[r];
+        }
+    } else {
+        float d0 = (float)accel[0] - c->accel_bias_counts[0];
+        float d1 = (float)accel[1] - c->accel_bias_counts[1];
+        float d2 = (float)accel[2] - c->accel_bias_counts[2];
+        for (r = 0; r < 3u; r++) {
+            const float *k = &c->accel_scale[3u * r];
+            m->a[r] = k[0] * d0 + k[1] * d1 + k[2] * d2;
+            m->a_i16[r] = round_to_i16(m->a[r]);
+        }
+        m->a_norm = sqrtf(m->a[0] * m->a[0] + m->a[1] * m->a[1] + m->a[2] * m->a[2]);
+    }
     m->have_gravity = (uint8_t)(m->a_norm >= COMPASS_MIN_ACCEL_COUNTS);
 }
 
@@ -424,12 +537,13 @@ static const float *gyro_radps(const compass_state_t *s, const int16_t gyro[3], 
                                float w[3])
 {
     const float k_rad = COMPASS_RAD_PER_DEG / COMPASS_GYRO_COUNTS_PER_DPS;
+    const float *b = s->inertial.gyro_bias_counts; /* zero when none */
     if (!uses_gyro(&s->settings) || !gyro_measured(gyro) || m->sat_gyro) {
         return NULL;
     }
-    w[0] = (float)gyro[0] * k_rad;
-    w[1] = (float)gyro[1] * k_rad;
-    w[2] = (float)gyro[2] * k_rad;
+    w[0] = ((float)gyro[0] - b[0]) * k_rad;
+    w[1] = ((float)gyro[1] - b[1]) * k_rad;
+    w[2] = ((float)gyro[2] - b[2]) * k_rad;
     return w;
 }
 
@@ -438,28 +552,29 @@ static const float *gyro_radps(const compass_state_t *s, const int16_t gyro[3], 
 static const float *fused_gyro_radps(const compass_state_t *s, const int16_t gyro[3], float w[3])
 {
     const float k_rad = COMPASS_RAD_PER_DEG / COMPASS_GYRO_COUNTS_PER_DPS;
+    const float *b = s->inertial.gyro_bias_counts; /* zero when none */
     if (!uses_gyro(&s->settings) || !gyro_measured(gyro)) {
         return NULL;
     }
-    w[0] = (float)gyro[0] * k_rad;
-    w[1] = (float)gyro[1] * k_rad;
-    w[2] = (float)gyro[2] * k_rad;
+    w[0] = ((float)gyro[0] - b[0]) * k_rad;
+    w[1] = ((float)gyro[1] - b[1]) * k_rad;
+    w[2] = ((float)gyro[2] - b[2]) * k_rad;
     return w;
 }
 
 /* Step 2: tilt from a usable accelerometer sample; otherwise the last angles hold. (The fused
  * orientation has its own, step_fuse.) */
-static void step_tilt(compass_state_t *s, const int16_t accel[3], const int16_t gyro[3],
-                      const sample_t *m, compass_output_t *out)
+static void step_tilt(compass_state_t *s, const int16_t gyro[3], const sample_t *m,
+                      compass_output_t *out)
 {
     if (s->settings.tilt_mode == COMPASS_TILT_FUSED) {
         return;
     }
     if (!m->sat_accel && m->have_gravity) {
         float a_hat[3], w[3];
-        a_hat[0] = (float)accel[0] / m->a_norm;
-        a_hat[1] = (float)accel[1] / m->a_norm;
-        a_hat[2] = (float)accel[2] / m->a_norm;
+        a_hat[0] = m->a[0] / m->a_norm;
+        a_hat[1] = m->a[1] / m->a_norm;
+        a_hat[2] = m->a[2] / m->a_norm;
         compass_tilt_update(&s->tilt, a_hat, m->a_norm / COMPASS_ACCEL_COUNTS_PER_G,
                             gyro_radps(s, gyro, m, w));
     }
@@ -467,13 +582,14 @@ static void step_tilt(compass_state_t *s, const int16_t accel[3], const int16_t 
 }
 
 /* Step 3: stored calibration, the buffer (unsaturated samples only) and the runtime fit. */
-static void step_calibrate(compass_state_t *s, const int16_t mag[3], const int16_t accel[3],
-                           uint32_t timestamp, sample_t *m)
+static void step_calibrate(compass_state_t *s, const int16_t mag[3], uint32_t timestamp,
+                           sample_t *m)
 {
     uint8_t ijk[3];
     int new_cell = 0, cell = -1;
     m->bc_ok = (uint8_t)stored_cal_apply(&s->stored, mag, m->bc, m->bc_i16);
-    if (!m->sat_mag && !m->sat_accel && m->bc_ok && compass_cell_index(accel, ijk) == COMPASS_OK) {
+    if (!m->sat_mag && !m->sat_accel && m->bc_ok &&
+        compass_cell_index(m->a_i16, ijk) == COMPASS_OK) {
         new_cell = compass_buffer_insert(&s->buffer, ijk, m->bc_i16, timestamp);
         cell = (ijk[0] * COMPASS_CELLS_PER_AXIS + ijk[1]) * COMPASS_CELLS_PER_AXIS + ijk[2];
     }
@@ -537,8 +653,7 @@ static void step_field(compass_state_t *s, sample_t *m)
 
 /* Step 5 (fused orientation only): the orientation filter on this sample (compass_fusion.h);
  * a new calibration hands its heading over at the first usable field. */
-static void step_fuse(compass_state_t *s, const int16_t accel[3], const int16_t gyro[3],
-                      sample_t *m)
+static void step_fuse(compass_state_t *s, const int16_t gyro[3], sample_t *m)
 {
     compass_fusion_input_t in;
     float a_hat[3], w[3];
@@ -554,9 +669,9 @@ static void step_fuse(compass_state_t *s, const int16_t accel[3], const int16_t 
     in.a_hat = NULL;
     in.a_norm_g = m->a_norm / COMPASS_ACCEL_COUNTS_PER_G;
     if (!m->sat_accel && m->have_gravity) {
-        a_hat[0] = (float)accel[0] / m->a_norm;
-        a_hat[1] = (float)accel[1] / m->a_norm;
-        a_hat[2] = (float)accel[2] / m->a_norm;
+        a_hat[0] = m->a[0] / m->a_norm;
+        a_hat[1] = m->a[1] / m->a_norm;
+        a_hat[2] = m->a[2] / m->a_norm;
         in.a_hat = a_hat;
     }
     in.field_ut = (!m->sat_mag && m->bc_ok) ? m->f_ut : NULL;
@@ -649,10 +764,11 @@ compass_status_t compass_update(compass_state_t *s, const int16_t mag[3], const 
     out->counter = s->counter;
     out->heading_decideg = COMPASS_HEADING_INVALID;
     step_check(s, mag, accel, gyro, &m, out);
-    step_tilt(s, accel, gyro, &m, out);
-    step_calibrate(s, mag, accel, timestamp, &m);
+    step_inertial(s, accel, &m);
+    step_tilt(s, gyro, &m, out);
+    step_calibrate(s, mag, timestamp, &m);
     step_field(s, &m);
-    step_fuse(s, accel, gyro, &m);
+    step_fuse(s, gyro, &m);
     step_heading(s, &m, out);
     step_output(s, out);
     return COMPASS_OK;
@@ -690,7 +806,8 @@ compass_status_t compass_background_update(compass_state_t *s, const int16_t mag
     }
     memset(&unused, 0, sizeof(unused));
     step_check(s, mag, accel, NULL, &m, &unused); /* the gyroscope is in standby */
-    step_calibrate(s, mag, accel, timestamp, &m);
+    step_inertial(s, accel, &m);
+    step_calibrate(s, mag, timestamp, &m);
     return COMPASS_OK;
 }
 

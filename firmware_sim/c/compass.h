@@ -16,7 +16,8 @@
  *   compass_heading.h  tilt compensation and heading = atan2 (§7), pure
  *   compass_packets.h  the heading FIFO and the GATT byte packing (§8)
  * The stored calibration (measured by the studio, written to the unit) is applied first:
- * Bc = W^-1 (Br - V) (§4.1). compass_test.h holds the ABI probes and test hooks (not for
+ * Bc = W^-1 (Br - V) (§4.1); so is the stored inertial calibration, a = S (a_raw - b) and
+ * w = w_raw - b, before tilt and fusion (saturation is judged on the raw counts). compass_test.h holds the ABI probes and test hooks (not for
  * firmware callers).
  *
  * Frame (everywhere in the project, docs/algorithm.md §2): device x forward, y left, z up,
@@ -50,7 +51,7 @@
 extern "C" {
 #endif
 
-#define COMPASS_ABI_VERSION 5u /* bump on any change of a struct or signature of the module */
+#define COMPASS_ABI_VERSION 6u /* bump on any change of a struct or signature of the module */
 
 typedef enum {
     COMPASS_CAL_NONE = 0,
@@ -125,6 +126,16 @@ typedef struct {
     uint8_t on;
 } compass_stored_cal_t;
 
+/* The stored inertial calibration (PROTOCOL.md section 9a), in the sensors' counts:
+ * accelerometer a = S (a_raw - b), gyroscope w = w_raw - b. */
+typedef struct {
+    float accel_bias_counts[3]; /* b */
+    float accel_scale[9];       /* S, row-major; identity when none */
+    float gyro_bias_counts[3];  /* zero when none */
+    uint8_t accel_on;
+    uint8_t gyro_on;
+} compass_inertial_cal_t;
+
 /* The whole compass: one state per module, plus the stream's counters. All members are
  * private: use the functions. */
 typedef struct {
@@ -136,6 +147,7 @@ typedef struct {
     compass_runtime_fit_t fit;
     compass_fifo_t fifo;
     compass_stored_cal_t stored;
+    compass_inertial_cal_t inertial;
     float last_dip_deg;
     float last_field_ut;
     uint32_t counter; /* samples since start */
@@ -175,6 +187,15 @@ compass_status_t compass_set_runtime_fit(compass_state_t *s, uint8_t on);
 compass_status_t compass_set_stored_calibration(compass_state_t *s, const float offset_ut[3],
                                                 const float soft_iron_inverse[9]);
 compass_status_t compass_clear_stored_calibration(compass_state_t *s);
+/* Stored inertial calibration: accelerometer a = S (a_raw - b), b in m/s^2 and S row-major 3x3
+ * (both NULL: none); gyroscope w = w_raw - b, b in rad/s (NULL: none). Applied to every sample
+ * before tilt, fusion and the buffer's orientation cell; saturation stays judged on the raw
+ * counts. Restarts the tilt filter and the fused orientation (the magnetometer's buffer and
+ * runtime fit stay). COMPASS_ERR_CALIBRATION (nothing changes) for a value that is not finite,
+ * a bias beyond the sensor's range or an S that is singular or beyond +-10. */
+compass_status_t compass_set_inertial_calibration(compass_state_t *s, const float accel_bias_mps2[3],
+                                                  const float accel_scale[9],
+                                                  const float gyro_bias_radps[3]);
 
 /* ---- per sample ----------------------------------------------------------------------------- */
 /* One sample at the configured rate: mag counts (0.1 uT), accel counts (COMPASS_ACCEL_COUNTS_PER_G),

@@ -21,6 +21,7 @@ extern "C" {
 /* ---- sensor scales of the emulated/real unit (same values as protocol/scales.py) ----------- */
 #define COMPASS_MAG_UT_PER_COUNT 0.1f            /* FXOS8700CQ magnetometer */
 #define COMPASS_ACCEL_COUNTS_PER_G 1024.0f       /* FXOS8700CQ +-8 g, 14-bit */
+#define COMPASS_STANDARD_GRAVITY_MPS2 9.80665f   /* g in the inertial calibration's m/s^2 */
 #define COMPASS_GYRO_COUNTS_PER_DPS 16.0f        /* FXAS21002C +-2000 deg/s */
 #define COMPASS_MAG_SATURATED_COUNTS 12000       /* |count| >= this: saturated (+-1200 uT) */
 #define COMPASS_ACCEL_SATURATED_HIGH_COUNTS 8191 /* count >= this: saturated (14-bit limit) */

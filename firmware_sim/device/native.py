@@ -73,7 +73,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-ABI_VERSION = 5  # must equal COMPASS_ABI_VERSION in firmware_sim/c/compass.h
+ABI_VERSION = 6  # must equal COMPASS_ABI_VERSION in firmware_sim/c/compass.h
 _CELLS = 7  # 7x7x7 measurement buffer (compass_buffer.h COMPASS_CELLS_PER_AXIS)
 _FIFO_LEN = HEADINGS_PER_PACKET
 _PACKET_LEN = HEADING_PACKET_LENGTH
@@ -340,6 +340,7 @@ _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     "compass_set_runtime_fit": (_S, [ctypes.c_void_p, ctypes.c_uint8]),
     "compass_set_stored_calibration": (_S, [ctypes.c_void_p, _FP, _FP]),
     "compass_clear_stored_calibration": (_S, [ctypes.c_void_p]),
+    "compass_set_inertial_calibration": (_S, [ctypes.c_void_p, _FP, _FP, _FP]),
     "compass_update": (_S, [ctypes.c_void_p, _I16P, _I16P, _I16P, ctypes.c_uint32, _OUTP]),
     "compass_update_batch": (
         _S,
@@ -814,6 +815,41 @@ class FirmwareCompass:
 
     def clear_stored_calibration(self) -> None:
         _check(_lib.compass_clear_stored_calibration(self._state), "clear stored calibration")
+
+    def set_inertial_calibration(
+        self,
+        accel_bias_mps2: Any = None,
+        accel_scale: Any = None,
+        gyro_bias_radps: Any = None,
+    ) -> None:
+        """The stored inertial calibration: accelerometer ``a = S (a_raw - b)`` (bias (3,) m/s^2
+        and S (3, 3), both or neither), gyroscope ``w = w_raw - b`` (bias (3,) rad/s). None:
+        that part is off. Applied before tilt and fusion; restarts the tilt filter and the
+        fused orientation."""
+        if (accel_bias_mps2 is None) != (accel_scale is None):
+            raise FirmwareError("inertial calibration: accelerometer bias and scale go together")
+        parts: list[Any] = []
+        for value, shape, what in (
+            (accel_bias_mps2, (3,), "accelerometer bias"),
+            (accel_scale, (3, 3), "accelerometer scale"),
+            (gyro_bias_radps, (3,), "gyroscope bias"),
+        ):
+            if value is None:
+                parts.append(None)
+                continue
+            try:
+                arr = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise FirmwareError(f"inertial calibration: {what}: not numbers ({exc})") from exc
+            if arr.shape != shape:
+                raise FirmwareError(
+                    f"inertial calibration: {what} must have shape {shape}, got {arr.shape}"
+                )
+            if not np.isfinite(arr).all():
+                raise FirmwareError(f"inertial calibration: {what} must be finite")
+            flat = arr.reshape(-1).tolist()
+            parts.append((ctypes.c_float * len(flat))(*flat))
+        _check(_lib.compass_set_inertial_calibration(self._state, *parts), "inertial calibration")
 
     # -- samples --
     def update(

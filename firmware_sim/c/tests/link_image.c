@@ -20,6 +20,7 @@ int main(void)
     compass_init(&s, &st);
     compass_start(&s, &bus);
     compass_set_stored_calibration(&s, v, w);
+    compass_set_inertial_calibration(&s, v, w, v);
     compass_set_filter(&s, 1);
     compass_set_cutoff(&s, 2.0f);
     compass_set_recal_interval(&s, 100);

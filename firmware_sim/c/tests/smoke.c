@@ -287,6 +287,47 @@ int main(void)
         CHECK(d.calibration_state == COMPASS_CAL_NONE);
     }
 
+    /* inertial calibration: bad values refused (nothing changes), a good one corrects the tilt
+     * before it is computed; saturation is still judged on the raw counts */
+    {
+        const float k = COMPASS_ACCEL_COUNTS_PER_G / COMPASS_STANDARD_GRAVITY_MPS2;
+        float b[3] = {0.5f, -0.3f, 0.2f}, sc[9] = {1.02f, 0, 0, 0, 0.98f, 0, 0, 0, 1.01f};
+        float bad_sc[9] = {1, 0, 0, 0, 0, 0, 0, 0, 1}, gb[3] = {0.01f, 0.0f, 0.0f};
+        int16_t raw[3], sat_a[3] = {0, 0, COMPASS_ACCEL_SATURATED_HIGH_COUNTS};
+        unsigned r;
+        CHECK(compass_start(&s, &bus) == COMPASS_OK);
+        CHECK(compass_set_tilt_mode(&s, COMPASS_TILT_ACCEL, &bus) == COMPASS_OK);
+        CHECK(compass_set_inertial_calibration(&s, b, bad_sc, gb) == COMPASS_ERR_CALIBRATION);
+        CHECK(compass_set_inertial_calibration(&s, b, NULL, gb) == COMPASS_ERR_NULL);
+        gb[0] = NAN;
+        CHECK(compass_set_inertial_calibration(&s, b, sc, gb) == COMPASS_ERR_CALIBRATION);
+        gb[0] = 0.01f;
+        CHECK(s.inertial.accel_on == 0u && s.inertial.gyro_on == 0u);
+        /* a tilted pose read by an accelerometer with bias b and scale S^-1 */
+        sample(40.0f, 15.0f, -25.0f, hard_iron, mag, accel);
+        for (r = 0; r < 3u; r++) {
+            raw[r] = (int16_t)lroundf((float)accel[r] / sc[4u * r] + b[r] * k);
+        }
+        for (i = 0; i < 50u; i++) {
+            CHECK(compass_update(&s, mag, raw, NULL, 30000u + i, &out) == COMPASS_OK);
+        }
+        CHECK(fabsf(out.roll_deg - 15.0f) > 0.3f || fabsf(out.pitch_deg + 25.0f) > 0.3f);
+        CHECK(compass_set_inertial_calibration(&s, b, sc, gb) == COMPASS_OK);
+        CHECK(s.inertial.accel_on == 1u && s.inertial.gyro_on == 1u);
+        for (i = 0; i < 50u; i++) {
+            CHECK(compass_update(&s, mag, raw, NULL, 30050u + i, &out) == COMPASS_OK);
+        }
+        printf("inertial calibration: roll %.3f (15), pitch %.3f (-25)\n", (double)out.roll_deg,
+               (double)out.pitch_deg);
+        CHECK(fabsf(out.roll_deg - 15.0f) < 0.1f && fabsf(out.pitch_deg + 25.0f) < 0.1f);
+        /* a raw count at the range limit is saturated whatever the correction makes of it */
+        CHECK(compass_update(&s, mag, sat_a, NULL, 30100u, &out) == COMPASS_OK);
+        CHECK(out.saturated && out.sample_status == COMPASS_SAMPLE_SATURATED);
+        CHECK(compass_set_inertial_calibration(&s, NULL, NULL, NULL) == COMPASS_OK);
+        CHECK(s.inertial.accel_on == 0u && s.inertial.gyro_on == 0u);
+        CHECK(compass_stop(&s, &bus) == COMPASS_OK);
+    }
+
     /* batch update */
     {
         static int16_t bm[64 * 3], ba[64 * 3];
