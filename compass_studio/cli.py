@@ -130,6 +130,11 @@ def _add_link_options(parser: argparse.ArgumentParser, *, with_input: bool = Fal
         help="the emulated board's hard iron changes by UT uT at S s (e.g. 9@60)",
     )
     sim.add_argument(
+        "--accel-errors",
+        action="store_true",
+        help="the emulated board's accelerometer has a seeded bias, scale and cross-axis error",
+    )
+    sim.add_argument(
         "--link-interval-ms",
         type=float,
         default=None,
@@ -359,6 +364,7 @@ def _link(args: argparse.Namespace, default_scenario: str | None = None) -> Link
         link_interval_ms=args.link_interval_ms,
         default_scenario=default_scenario,
         hard_iron_step=args.hard_iron_step,
+        accel_errors=bool(getattr(args, "accel_errors", False)),
     )
     units = getattr(args, "units", None)
     if units is not None:
@@ -656,6 +662,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         args.scenario or args.link_interval_ms is not None or args.hard_iron_step is not None
     ):
         raise BadInput("--scenario, --hard-iron-step and --link-interval-ms need --sim")
+    if args.input is not None and args.accel_errors:
+        raise BadInput("--accel-errors needs --sim")
     _check_tray(args)
     if args.all:
         return cmd_calibrate_all(args)
@@ -876,6 +884,8 @@ def cmd_calibrate_inertial(args: argparse.Namespace) -> int:
 
     if args.input is not None and (args.scenario or args.link_interval_ms is not None):
         raise BadInput("--scenario and --link-interval-ms need --sim")
+    if args.input is not None and args.accel_errors:
+        raise BadInput("--accel-errors needs --sim")
     spec = None
     if args.input is None:
         spec = _link(args, default_scenario=DEFAULT_SIM_SCENARIO if args.sim else None)
@@ -938,6 +948,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         raise BadInput("--units needs --sim and --all")
     if args.input is not None and (args.scenario or args.link_interval_ms is not None):
         raise BadInput("--scenario and --link-interval-ms need --sim")
+    if args.input is not None and args.accel_errors:
+        raise BadInput("--accel-errors needs --sim")
     options = InspectOptions(
         link=None if args.input is not None else _link(args),
         input=args.input,

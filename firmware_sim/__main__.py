@@ -1,17 +1,18 @@
 """`python -m firmware_sim serve`: emulated Oloni units behind a virtual HCI controller on TCP.
 
     python -m firmware_sim serve --hci tcp-server:127.0.0.1:PORT [--scenario NAME] [--seed N]
-        [--hard-iron-step UT@S] [--units K] [--interval-ms MS] [--packets-per-event N]
-        [--lose-notifications F] [--supervision-timeout-ms MS] [--nvm-dir DIR]
-        [--side-channel FILE [--side-channel-max-bytes N]] [--exit-with-stdin] [-v]
+        [--hard-iron-step UT@S] [--accel-errors] [--units K] [--interval-ms MS]
+        [--packets-per-event N] [--lose-notifications F] [--supervision-timeout-ms MS]
+        [--nvm-dir DIR] [--side-channel FILE [--side-channel-max-bytes N]] [--exit-with-stdin] [-v]
 
 Prints exactly one line on stdout, "listening on tcp-server:HOST:PORT" (with the real port when
 PORT is 0), then serves until SIGINT/SIGTERM. Logs go to stderr. A studio joins with
 `--hci tcp-client:HOST:PORT`. Units get serials 0x0A11, 0x0A12, ... and seeds N, N+1, ...
 `--hard-iron-step UT@S`: each unit's board hard iron changes by UT uT at S seconds of its own
-clock, along a direction drawn from its seed. Each unit's NVM is `--nvm-dir`/unit-SSSSSSSS.nvm
-(firmware_sim/device/nvm.py); a file there that cannot be used gives an uncalibrated unit (one
-warning), never a failed start.
+clock, along a direction drawn from its seed. `--accel-errors`: each unit's accelerometer has a
+seeded bias, scale and cross-axis error (default: an ideal accelerometer). Each unit's NVM is
+`--nvm-dir`/unit-SSSSSSSS.nvm (firmware_sim/device/nvm.py); a file there that cannot be used
+gives an uncalibrated unit (one warning), never a failed start.
 
 Start-up errors are ONE line on stderr, "python -m firmware_sim serve: error: ...", and exit
 status 2 for bad input (an unknown or malformed option or value, an --nvm-dir or
@@ -84,6 +85,11 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="UT@S",
         help="the board's hard iron changes by UT uT at S s (a seeded direction), e.g. 9@60",
+    )
+    serve.add_argument(
+        "--accel-errors",
+        action="store_true",
+        help="give each board's accelerometer a seeded bias, scale and cross-axis error",
     )
     serve.add_argument("--units", type=int, default=1, help="number of units (K)")
     serve.add_argument(
@@ -193,6 +199,7 @@ def _make_units(args: argparse.Namespace) -> list[UnitLike]:
             nvm_dir=args.nvm_dir,
             first_serial=FIRST_SERIAL,
             hard_iron_step=args.hard_iron_step,
+            accel_errors=args.accel_errors,
         )
     )
     return units

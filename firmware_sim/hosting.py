@@ -54,6 +54,8 @@ class EmulatorSpec:
     serial: int = FIRST_SERIAL
     #: (UT, S): the board's hard iron changes by UT uT at S s (`serve --hard-iron-step`)
     hard_iron_step: tuple[float, float] | None = None
+    #: the boards' accelerometers have seeded errors (`serve --accel-errors`)
+    accel_errors: bool = False
     #: how many units (`serve --units K`: serials from `serial` on, a tray)
     units: int = 1
     #: None: SIDE_CHANNEL_MAX_BYTES at start
@@ -77,6 +79,8 @@ def serve_arguments(spec: EmulatorSpec, side_channel: Path) -> list[str]:
         args += ["--nvm-dir", str(spec.nvm_dir)]
     if spec.hard_iron_step is not None:
         args += ["--hard-iron-step", f"{spec.hard_iron_step[0]!r}@{spec.hard_iron_step[1]!r}"]
+    if spec.accel_errors:
+        args.append("--accel-errors")
     if spec.units > 1:
         args += ["--units", str(spec.units)]
     return args

@@ -52,7 +52,7 @@ def _committed_file(tmp_path: Path) -> Path:
 def test_store_and_load_round_trip_with_crc(tmp_path: Path) -> None:
     path = _committed_file(tmp_path)
     doc = json.loads(path.read_text())
-    assert doc["format"] == NVM_FORMAT_VERSION == 2
+    assert doc["format"] == NVM_FORMAT_VERSION == 3
     assert re.fullmatch(r"[0-9a-f]{8}", doc["crc32"])
     again = Nvm(path, serial=SERIAL)
     assert again.calibration == CAL and again.load_error is None
@@ -180,7 +180,7 @@ def test_format_1_files_of_earlier_emulators_are_read_and_migrated(tmp_path: Pat
     assert unit.calibration == CAL
     assert StatusFlags.NVM_ERROR not in unit.status().flags
     unit.write(COMPASS_COMMAND, bytes(Command.COMMIT))  # nothing uncommitted: rewrite anyway
-    assert json.loads(path.read_text())["format"] == 2
+    assert json.loads(path.read_text())["format"] == 3
     assert EmulatedUnit(serial=SERIAL, nvm_path=path).calibration == CAL
 
 

@@ -114,6 +114,9 @@ class LinkSpec:
     nvm_dir: Path | None = None
     #: sim only: (UT, S): the emulated board's hard iron changes by UT uT at S s
     hard_iron_step: tuple[float, float] | None = None
+    #: sim only: the emulated boards' accelerometers have seeded bias, scale and cross-axis
+    #: errors (the default board's accelerometer is ideal)
+    accel_errors: bool = False
     #: sim only: how many emulated units share the radio (a tray; serials from `serial` on,
     #: each with its own seeded board and motion: firmware_sim.device.batch), in-process or
     #: in the second process
@@ -129,6 +132,8 @@ class LinkSpec:
             step = ""
             if self.hard_iron_step is not None:
                 step = f", hard iron +{self.hard_iron_step[0]:g} uT at {self.hard_iron_step[1]:g} s"
+            if self.accel_errors:
+                step += ", accelerometer errors"
             motion = self.scenario or DEFAULT_SIM_SCENARIO
             what = f"{self.units} emulated units" if self.units > 1 else "emulated unit"
             return f"{what} {where} ({motion}, {timing}{step})"
@@ -329,6 +334,7 @@ async def open_link(spec: LinkSpec) -> AsyncIterator[Link]:
             seed=spec.seed,
             nvm_path=nvm_path,
             hard_iron_step=spec.hard_iron_step,
+            accel_errors=spec.accel_errors,
         )
     except (ValueError, KeyError) as exc:
         raise LinkError(f"emulated unit: {exc}") from exc
@@ -368,6 +374,7 @@ async def _open_sim_tray(spec: LinkSpec) -> AsyncIterator[Link]:
             nvm_dir=spec.nvm_dir,
             first_serial=spec.serial,
             hard_iron_step=spec.hard_iron_step,
+            accel_errors=spec.accel_errors,
         )
     except (ValueError, KeyError) as exc:
         raise LinkError(f"emulated units: {exc}") from exc
@@ -400,6 +407,7 @@ async def _open_sim_process(spec: LinkSpec) -> AsyncIterator[Link]:
                 nvm_dir=spec.nvm_dir,
                 serial=spec.serial,
                 hard_iron_step=spec.hard_iron_step,
+                accel_errors=spec.accel_errors,
                 units=spec.units,
             )
         )

@@ -167,9 +167,10 @@ def link_spec(
     link_interval_ms: float | None,
     default_scenario: str | None = None,
     hard_iron_step: str | None = None,
+    accel_errors: bool = False,
 ) -> LinkSpec:
     """The checked link of a job (BadInput for a malformed or contradictory choice);
-    hard_iron_step is the emulator's `UT@S` text."""
+    hard_iron_step is the emulator's `UT@S` text, accel_errors its `--accel-errors`."""
     from compass_studio.device.link import LinkSpec, parse_sim_hard_iron_step, sim_scenarios
 
     if link_interval_ms is not None and not sim:
@@ -178,6 +179,8 @@ def link_spec(
         raise BadInput("--scenario needs --sim")
     if hard_iron_step is not None and not sim:
         raise BadInput("--hard-iron-step needs --sim")
+    if accel_errors and not sim:
+        raise BadInput("--accel-errors needs --sim")
     step = None
     if hard_iron_step is not None:
         try:
@@ -199,6 +202,7 @@ def link_spec(
         seed=seed,
         link_interval_ms=interval or None,
         hard_iron_step=step,
+        accel_errors=accel_errors,
     )
 
 

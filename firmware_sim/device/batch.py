@@ -33,11 +33,14 @@ def batch_units(
     nvm_dir: Path | None = None,
     first_serial: int = FIRST_SERIAL,
     hard_iron_step: tuple[float, float] | None = None,
+    accel_errors: bool = False,
 ) -> list[EmulatedUnit]:
     """`count` units, serials from `first_serial`, each with its own seeded board and motion.
 
     `nvm_dir`: where each keeps its NVM file (`unit-SSSSSSSS.nvm`); None = in memory.
-    `hard_iron_step` (UT, S): every unit's hard iron changes by UT uT at S s (seeded direction)."""
+    `hard_iron_step` (UT, S): every unit's hard iron changes by UT uT at S s (seeded direction).
+    `accel_errors`: every unit's accelerometer has its seeded bias, scale and cross-axis errors
+    (`BoardDistortion.with_accel_errors`)."""
     if count < 1:
         raise ValueError(f"a tray holds at least one unit, not {count}")
     units = []
@@ -51,6 +54,7 @@ def batch_units(
                 seed=unit_seed(seed, index),
                 nvm_path=nvm_path,
                 hard_iron_step=hard_iron_step,
+                accel_errors=accel_errors,
             )
         )
     return units

@@ -21,7 +21,10 @@ counter resumes. A new rate stops and restarts the compass (counter, buffer, fil
 restart); writing the current rate changes nothing. A calibration write (CRC, version,
 plausibility checked by protocol) takes effect at once through `set_stored_calibration` (buffer
 and filter restart) and is volatile until COMMIT stores it in NVM (nvm.py); when the central
-disconnects before COMMIT, `central_disconnected` reverts it to the committed one. Partly filled
+disconnects before COMMIT, `central_disconnected` reverts it to the committed one. The inertial
+calibration (compass_inertial_calibration: accelerometer bias and scale, gyroscope bias) goes
+the same way through `set_inertial_calibration` (tilt filter and fused orientation restart);
+COMMIT stores both, DISCARD and a disconnect before COMMIT reload both. Partly filled
 raw/accel batches are discarded when streaming stops.
 
 While not streaming, `advance()` still moves the unit's time and runs the unit's own activity,
@@ -73,6 +76,7 @@ from protocol import (
     COMPASS_COMMAND,
     COMPASS_CTRL,
     COMPASS_DATA,
+    COMPASS_INERTIAL_CALIBRATION,
     COMPASS_INTERVAL,
     COMPASS_RAW,
     COMPASS_REFRESH,
@@ -86,6 +90,7 @@ from protocol import (
     Command,
     Ctrl,
     HeadingPacket,
+    InertialCalibration,
     Interval,
     ProtocolError,
     RawFrame,
@@ -217,6 +222,7 @@ class EmulatedUnit:
         rate_hz: int = 50,
         connection_interval_s: float = 0.0075,
         hard_iron_step: tuple[float, float] | None = None,
+        accel_errors: bool = False,
     ) -> None:
         self.serial = serial
         self.name = local_name(serial)
@@ -227,6 +233,8 @@ class EmulatedUnit:
         self.board = board if board is not None else BoardDistortion.for_unit(seed)
         if hard_iron_step is not None:  # (UT, S): the hard iron changes at S s of unit time
             self.board = self.board.with_hard_iron_step(*hard_iron_step, seed=seed)
+        if accel_errors:  # a typical MEMS accelerometer's bias, scale and cross-axis errors
+            self.board = self.board.with_accel_errors(seed)
         self.connection_interval_s = connection_interval_s
         self.registers = SensorRegisters()
         self.step_counter = StepCounter(self.registers)
@@ -237,9 +245,11 @@ class EmulatedUnit:
         self.compass = FirmwareCompass(rate_hz=rate_hz, filter_on=False, tilt="accel")
         self.compass.stop()  # constructed running without a bus; the unit starts it on demand
         self._calibration = Calibration.none()
+        self._inertial = InertialCalibration.none()
         self._field_ema_ut: float | None = None
         self._diag: CompassDiagnostics | None = None
         self._apply_calibration(self.nvm.calibration or Calibration.none())
+        self._apply_inertial(self.nvm.inertial or InertialCalibration.none())
         self._radio_active = False
         # time: ticks at the current rate since the last rate change
         self._time_s = 0.0
@@ -295,6 +305,12 @@ class EmulatedUnit:
     def calibration(self) -> Calibration:
         """The calibration in RAM (what a read of compass_calibration returns)."""
         return self._calibration
+
+    @property
+    def inertial_calibration(self) -> InertialCalibration:
+        """The inertial calibration in RAM (what a read of compass_inertial_calibration
+        returns)."""
+        return self._inertial
 
     @property
     def samples_dropped(self) -> int:
@@ -384,6 +400,8 @@ class EmulatedUnit:
             return bytes(Interval(self._rate_hz))
         if uuid == COMPASS_CALIBRATION.uuid:
             return bytes(self._calibration)
+        if uuid == COMPASS_INERTIAL_CALIBRATION.uuid:
+            return bytes(self._inertial)
         if uuid == COMPASS_STATUS.uuid:
             return bytes(self.status())
         if uuid == COMPASS_REFRESH.uuid:
@@ -401,6 +419,8 @@ class EmulatedUnit:
                 self._set_rate(Interval.from_bytes(data).rate_hz)
             elif uuid == COMPASS_CALIBRATION.uuid:
                 self._apply_calibration(Calibration.from_bytes(data))
+            elif uuid == COMPASS_INERTIAL_CALIBRATION.uuid:
+                self._apply_inertial(InertialCalibration.from_bytes(data))
             elif uuid == COMPASS_COMMAND.uuid:
                 self._command(Command.decode(data))
             elif uuid == COMPASS_REFRESH.uuid:
@@ -486,28 +506,53 @@ class EmulatedUnit:
         self._field_ema_ut = None
         self._diag = None
 
+    def _apply_inertial(self, cal: InertialCalibration) -> None:
+        self.compass.set_inertial_calibration(
+            cal.accel_bias_mps2 if cal.has_accel else None,
+            cal.accel_scale if cal.has_accel else None,
+            cal.gyro_bias_radps if cal.has_gyro else None,
+        )
+        self._inertial = cal
+
+    def _committed(self) -> tuple[Calibration, InertialCalibration]:
+        """What non-volatile memory holds (none where it holds nothing)."""
+        return (
+            self.nvm.calibration or Calibration.none(),
+            self.nvm.inertial or InertialCalibration.none(),
+        )
+
+    def _uncommitted(self) -> bool:
+        cal, inertial = self._committed()
+        return bytes(self._calibration) != bytes(cal) or bytes(self._inertial) != bytes(inertial)
+
     def _command(self, command: Command) -> None:
         if command is Command.COMMIT:
             try:
-                self.nvm.store(self._calibration)
+                self.nvm.store(self._calibration, self._inertial)
             except OSError as exc:
                 _log.error("%s: NVM write failed: %s", self.name, exc)
                 raise UnitWriteError(ATT_VALUE_REJECTED, f"NVM write failed: {exc}") from exc
         elif command is Command.DISCARD:
-            self._apply_calibration(self.nvm.calibration or Calibration.none())
+            cal, inertial = self._committed()
+            self._apply_calibration(cal)
+            self._apply_inertial(inertial)
         elif command is Command.CLEAR:
             self._apply_calibration(Calibration.none())
         _log.info("%s: command %s", self.name, command.name)
 
     # -- link hooks ----------------------------------------------------------------------
     def central_disconnected(self) -> None:
-        """The central's connection ended (PROTOCOL.md section 15): a calibration written or
-        cleared but not committed is reverted to the committed one (none if NVM holds none), so
-        the unit never keeps running a calibration nobody verified and committed."""
-        committed = self.nvm.calibration or Calibration.none()
-        if bytes(self._calibration) == bytes(committed):
+        """The central's connection ended (PROTOCOL.md section 15): a calibration (magnetic or
+        inertial) written or cleared but not committed is reverted to the committed one (none
+        if NVM holds none), so the unit never keeps running a calibration nobody verified and
+        committed."""
+        if not self._uncommitted():
             return
-        self._apply_calibration(committed)
+        committed, inertial = self._committed()
+        if bytes(self._inertial) != bytes(inertial):
+            self._apply_inertial(inertial)
+        if bytes(self._calibration) != bytes(committed):
+            self._apply_calibration(committed)
         _log.info(
             "%s: central gone, uncommitted calibration reverted to %s",
             self.name,
@@ -550,7 +595,7 @@ class EmulatedUnit:
         nvm_cal = self.nvm.calibration
         if nvm_cal is not None:
             flags |= StatusFlags.CALIBRATION_IN_NVM
-        if bytes(self._calibration) != bytes(nvm_cal or Calibration.none()):
+        if self._uncommitted():  # magnetic or inertial (PROTOCOL.md sections 9 and 9a)
             flags |= StatusFlags.CALIBRATION_UNCOMMITTED
         if self.nvm.load_error is not None:
             flags |= StatusFlags.NVM_ERROR  # NVM unreadable at power-on; cleared by a COMMIT
