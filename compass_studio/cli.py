@@ -925,6 +925,10 @@ def _print_inertial(summary: Any, figures: dict[str, Any], as_json: bool) -> Non
         if key not in ("verdict", "written"):
             lines.append(f"{key:<15} {value}")
     lines += [f"reason          {reason}" for reason in summary.reasons]
+    for name, ok, message in summary.write_steps:
+        lines.append(f"write-back      {name}: {'ok' if ok else 'FAILED'}: {message}")
+    if summary.write_asked:
+        lines.append(f"written         {'yes' if summary.written else 'no'}")
     if summary.exported:
         lines.append(f"exported        {summary.exported}")
     if summary.record_id is not None:

@@ -3,7 +3,8 @@ characteristics (Bumble's service/proxy pairing; the server side is `firmware_si
 
 Owns `CompassClient`, which wraps one connected `bleak.BleakClient` (or anything with the same
 GATT methods: tests pass fakes) and speaks `protocol`'s typed messages: `read_status`,
-`read_calibration`, `write_calibration`, `send_command`, `write_interval`, `write_ctrl`,
+`read_calibration`, `write_calibration`, `read_inertial_calibration`,
+`write_inertial_calibration`, `send_command`, `write_interval`, `write_ctrl`,
 `subscribe` / `unsubscribe` of the three notification streams. It is the only studio module that
 names a compass characteristic or calls `read_gatt_char` / `write_gatt_char` / `start_notify` /
 `stop_notify` (`tests/test_architecture.py` checks). It decodes nothing it is not asked for and
@@ -27,11 +28,12 @@ from protocol.gatt import (
     COMPASS_COMMAND,
     COMPASS_CTRL,
     COMPASS_DATA,
+    COMPASS_INERTIAL_CALIBRATION,
     COMPASS_INTERVAL,
     COMPASS_RAW,
     COMPASS_STATUS,
 )
-from protocol.messages import Calibration, Command, Ctrl, Interval, Status
+from protocol.messages import Calibration, Command, Ctrl, InertialCalibration, Interval, Status
 
 #: A notification's payload, as the stream's callback receives it.
 PayloadCallback = Callable[[bytearray], None]
@@ -89,11 +91,21 @@ class CompassClient:
         data = await self._gatt.read_gatt_char(COMPASS_CALIBRATION.uuid)
         return Calibration.from_bytes(bytes(data))
 
+    async def read_inertial_calibration(self) -> InertialCalibration:
+        """compass_inertial_calibration, decoded (ProtocolError if it cannot be; a unit whose
+        firmware lacks it: the GATT client's error for an unknown characteristic)."""
+        data = await self._gatt.read_gatt_char(COMPASS_INERTIAL_CALIBRATION.uuid)
+        return InertialCalibration.from_bytes(bytes(data))
+
     # ---------------------------------------------------------------- writes (with response)
 
     async def write_calibration(self, payload: Calibration | bytes) -> None:
         """Write compass_calibration (a Calibration, or its 48 encoded bytes)."""
         await self._write(COMPASS_CALIBRATION.uuid, bytes(payload))
+
+    async def write_inertial_calibration(self, payload: InertialCalibration | bytes) -> None:
+        """Write compass_inertial_calibration (an InertialCalibration, or its 54 bytes)."""
+        await self._write(COMPASS_INERTIAL_CALIBRATION.uuid, bytes(payload))
 
     async def send_command(self, command: Command) -> None:
         """Write compass_command (COMMIT, DISCARD, ...)."""

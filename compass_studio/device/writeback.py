@@ -172,20 +172,20 @@ async def write_calibration(
             return WriteBackReport(tuple(steps), cal)
 
     t0 = time.perf_counter()
-    ok, _, err = await _attempt(lambda: compass.write_calibration(payload), timeout_s, compass)
+    ok, _, err = await attempt_gatt(lambda: compass.write_calibration(payload), timeout_s, compass)
     if not step("write", ok, "written (with response)" if ok else f"write {err}", t0):
         return WriteBackReport(tuple(steps), cal)
 
     t0 = time.perf_counter()
     try:
-        ok, read, err = await _attempt(compass.read_calibration, timeout_s, compass)
+        ok, read, err = await attempt_gatt(compass.read_calibration, timeout_s, compass)
     except ProtocolError as exc:
         step("read_back", False, f"unit returned an invalid calibration: {exc}", t0)
-        await _discard(compass, steps, timeout_s)
+        await discard_step(compass, steps, timeout_s)
         return WriteBackReport(tuple(steps), cal)
     if not ok or read is None:
         step("read_back", False, f"read {err}", t0)
-        await _discard(compass, steps, timeout_s)
+        await discard_step(compass, steps, timeout_s)
         return WriteBackReport(tuple(steps), cal)
     step("read_back", True, f"{len(bytes(read))} bytes, model {read.model}", t0)
 
@@ -197,7 +197,7 @@ async def write_calibration(
         "read back equals the value written" if not problems else "; ".join(problems),
         t0,
     ):
-        await _discard(compass, steps, timeout_s)
+        await discard_step(compass, steps, timeout_s)
         return WriteBackReport(tuple(steps), cal, read)
     if commit:
         await _commit_and_check(compass, step, timeout_s)
@@ -211,12 +211,14 @@ _Step = Callable[[str, bool, str, float], bool]
 async def _commit_and_check(compass: CompassClient, step: _Step, timeout_s: float) -> None:
     """The commit step, then the status step: the unit says the calibration is in its NVM."""
     t0 = time.perf_counter()
-    ok, _, err = await _attempt(lambda: compass.send_command(Command.COMMIT), timeout_s, compass)
+    ok, _, err = await attempt_gatt(
+        lambda: compass.send_command(Command.COMMIT), timeout_s, compass
+    )
     if not step("commit", ok, "committed to non-volatile memory" if ok else f"commit {err}", t0):
         return
     t0 = time.perf_counter()
     try:
-        ok, status, err = await _attempt(compass.read_status, timeout_s, compass)
+        ok, status, err = await attempt_gatt(compass.read_status, timeout_s, compass)
     except ProtocolError as exc:
         step("status", False, f"invalid status: {exc}", t0)
         return
@@ -238,7 +240,7 @@ async def _commit_and_check(compass: CompassClient, step: _Step, timeout_s: floa
     )
 
 
-async def _attempt(
+async def attempt_gatt(
     call: Callable[[], Awaitable[T]], timeout_s: float, client: object = None
 ) -> tuple[bool, T | None, str]:
     """Run one GATT operation; (True, result, "") or (False, None, why): "link lost: ...",
@@ -262,12 +264,14 @@ async def discard_calibration(
 ) -> StepResult:
     """Tell the unit to drop an uncommitted calibration (reload its stored one)."""
     steps: list[StepResult] = []
-    await _discard(CompassClient.of(client), steps, timeout_s)
+    await discard_step(CompassClient.of(client), steps, timeout_s)
     return steps[0]
 
 
-async def _discard(compass: CompassClient, steps: list[StepResult], timeout_s: float) -> None:
+async def discard_step(compass: CompassClient, steps: list[StepResult], timeout_s: float) -> None:
     t0 = time.perf_counter()
-    ok, _, err = await _attempt(lambda: compass.send_command(Command.DISCARD), timeout_s, compass)
+    ok, _, err = await attempt_gatt(
+        lambda: compass.send_command(Command.DISCARD), timeout_s, compass
+    )
     message = "unit told to reload its stored calibration" if ok else err
     steps.append(StepResult("discard", ok, message, time.perf_counter() - t0))

@@ -8,11 +8,18 @@ accelerometer's ellipsoid fit, the gyroscope's bias and noise); this job collect
 exports the calibration file (`files.calfile.save_inertial`) and stores the record
 (`files.records`, sensor and figures in the record's `sensor` and `inertial` columns).
 
+`--write` (live only, and only for a good or acceptable verdict) writes the calibration to the
+unit's compass_inertial_calibration (`device.inertial_writeback`: read, write with the unit's
+other part kept, read back, compare, commit, status) before the link closes.
+
 Outcomes as for the magnetometer's job: the summary when everything asked was done (whatever
-the verdict); `InertialIncomplete` (exit 1, carrying the summary) when the calibration file
-could not be written or the record not stored; `JobFailed` when the unit could not be reached;
-`BadInput` for bad input, including `--write` (the unit has no accelerometer or gyroscope
-calibration characteristic yet, so nothing could be written).
+the verdict); `InertialIncomplete` (exit 1, carrying the summary) when `--write` was asked but
+nothing was written, the calibration file could not be written or the record not stored;
+`JobFailed` when the unit could not be reached; `BadInput` for bad input (`--write` with
+`--input` among it).
+
+Imports are lazy: numpy and the maths (`calibration.inertial`) load when a calibration runs, so
+importing this module (the CLI's `--help`, argument errors) pays for neither.
 """
 
 from __future__ import annotations
@@ -25,23 +32,19 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import numpy.typing as npt
-
-from compass_studio.calibration.inertial import (
-    AccelCalibration,
-    GyroCalibration,
-    calibrate_accel,
-    calibrate_gyro,
-    find_holds,
-    normal_gravity_mps2,
-)
-from compass_studio.files.recording import DEFAULT_CHUNK_ROWS, RawRecordingReader, RecordingError
+from compass_studio.files.recording import DEFAULT_CHUNK_ROWS
 from compass_studio.jobs.errors import BadInput, JobFailed
 from protocol import STANDARD_GRAVITY_MPS2
 
 if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    from compass_studio.calibration.inertial import AccelCalibration, GyroCalibration
     from compass_studio.device.link import LinkSpec
+    from compass_studio.device.session import StreamSession
+
+    FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "SENSORS",
@@ -53,8 +56,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-FloatArray = npt.NDArray[np.float64]
 
 SENSORS = ("accel", "gyro")
 #: what the emulated unit does for each sensor unless `--scenario` says otherwise
@@ -93,6 +94,14 @@ class InertialSummary:
     record_id: int | None = None
     exported: Path | None = None
     failures: tuple[str, ...] = field(default_factory=tuple)
+    write_asked: bool = False
+    written: bool = False
+    write_steps: tuple[tuple[str, bool, str], ...] = ()
+
+    @property
+    def accepted(self) -> bool:
+        """Good enough to write to a unit (good or acceptable)."""
+        return self.verdict in ("good", "acceptable")
 
     @property
     def verdict(self) -> str:
@@ -144,8 +153,8 @@ def figures_json(summary: InertialSummary) -> dict[str, Any]:
 
 
 def summary_json(summary: InertialSummary) -> dict[str, Any]:
-    """The --json object: the sensor's figures, then `written` (never, see the module)."""
-    return {**figures_json(summary), "written": False}
+    """The --json object: the sensor's figures, then `written` (the unit confirmed it)."""
+    return {**figures_json(summary), "written": summary.written}
 
 
 @dataclass
@@ -157,11 +166,15 @@ class _Samples:
     gyro_radps: list[FloatArray] = field(default_factory=list)
 
     def add(self, t_s: FloatArray, accel_mps2: FloatArray, gyro_radps: FloatArray) -> None:
+        import numpy as np
+
         self.t_s.append(np.asarray(t_s, dtype=np.float64))
         self.accel_mps2.append(np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3))
         self.gyro_radps.append(np.asarray(gyro_radps, dtype=np.float64).reshape(-1, 3))
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        import numpy as np
+
         if not self.t_s:
             return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         return (
@@ -174,6 +187,10 @@ class _Samples:
 def _calibrate(
     sensor: str, samples: _Samples, gravity_mps2: float
 ) -> tuple[AccelCalibration | None, GyroCalibration | None]:
+    import numpy as np
+
+    from compass_studio.calibration.inertial import calibrate_accel, calibrate_gyro, find_holds
+
     t_s, accel, gyro = samples.arrays()
     measured = np.all(np.isfinite(gyro), axis=1)
     if sensor == "gyro" and not measured.any():
@@ -188,6 +205,8 @@ def _calibrate(
 
 
 def _from_recording(options: InertialOptions, gravity_mps2: float) -> InertialSummary:
+    from compass_studio.files.recording import RawRecordingReader, RecordingError
+
     path = options.input
     assert path is not None
     samples = _Samples()
@@ -256,18 +275,36 @@ async def _from_stream(
             missed = reader.missed["raw"]
             if missed:
                 log.warning("%d raw samples overwritten before they were read", missed)
+            accel, gyro = _calibrate(options.sensor, samples, gravity_mps2)
+            summary = InertialSummary(
+                sensor=options.sensor,
+                source=f"{unit.name} ({unit.address}) on the {spec.description}",
+                samples=n,
+                gravity_mps2=gravity_mps2,
+                accel=accel,
+                gyro=gyro,
+                serial=status.serial,
+                firmware=".".join(str(v) for v in status.firmware_version),
+                write_asked=options.write,
+            )
+            if options.write and summary.accepted:
+                summary = await _write(session, summary)
+            return summary
         finally:
             await session.close()
-    accel, gyro = _calibrate(options.sensor, samples, gravity_mps2)
-    return InertialSummary(
-        sensor=options.sensor,
-        source=f"{unit.name} ({unit.address}) on the {spec.description}",
-        samples=n,
-        gravity_mps2=gravity_mps2,
-        accel=accel,
-        gyro=gyro,
-        serial=status.serial,
-        firmware=".".join(str(v) for v in status.firmware_version),
+
+
+async def _write(session: StreamSession, summary: InertialSummary) -> InertialSummary:
+    """Write the accepted calibration to the unit, on the session's connection."""
+    from compass_studio.device.inertial_writeback import write_inertial_calibration
+
+    cal = summary.accel if summary.sensor == "accel" else summary.gyro
+    assert cal is not None
+    report = await write_inertial_calibration(session.compass, cal)
+    return replace(
+        summary,
+        write_steps=tuple((s.name, s.ok, s.message) for s in report.steps),
+        written=report.ok,
     )
 
 
@@ -284,11 +321,8 @@ def _check(options: InertialOptions) -> None:
 
     if options.sensor not in SENSORS:
         raise BadInput(f"--sensor {options.sensor}: one of mag, {', '.join(SENSORS)}")
-    if options.write:
-        raise BadInput(
-            f"--write --sensor {options.sensor}: the unit has no {options.sensor} calibration "
-            "characteristic yet; export the calibration with --out"
-        )
+    if options.write and options.input is not None:
+        raise BadInput("--write needs a unit (--sim, --hci or the OS stack), not --input")
     if options.input is None:
         check_rate(options.rate_hz)
     url = options.records_url or default_url()
@@ -309,6 +343,7 @@ def _check(options: InertialOptions) -> None:
 
 async def run_calibrate_inertial(options: InertialOptions) -> InertialSummary:
     """Calibrate the accelerometer or the gyroscope (see the module docstring)."""
+    from compass_studio.calibration.inertial import normal_gravity_mps2
     from compass_studio.jobs.common import run_ble
 
     _check(options)
@@ -326,7 +361,13 @@ async def run_calibrate_inertial(options: InertialOptions) -> InertialSummary:
     failures: list[str] = []
     summary = _export(options, summary, failures)
     summary = _store(options, summary, failures)
-    summary = replace(summary, failures=tuple(failures))
+    if options.write and not summary.written:
+        failures.append(
+            f"verdict {summary.verdict}: not written"
+            if not summary.accepted
+            else "write-back failed: " + "; ".join(m for _, ok, m in summary.write_steps if not ok)
+        )
+    summary = replace(summary, write_asked=options.write, failures=tuple(failures))
     if failures:
         raise InertialIncomplete(summary)
     return summary
@@ -383,6 +424,7 @@ def _store(
         lat_deg=location["lat_deg"] if location else None,
         lon_deg=location["lon_deg"] if location else None,
         alt_km=location["alt_km"] if location else None,
+        written=summary.written,
         sensor=summary.sensor,
         inertial=json.dumps(figures_json(summary), separators=(",", ":"), allow_nan=False),
     )
