@@ -105,10 +105,14 @@ def test_a_motion_without_holds_is_refused_and_recorded(tmp_path: Path) -> None:
 def test_bad_requests_are_bad_input(six_face: tuple[Path, BoardDistortion], tmp_path: Path) -> None:
     src, _ = six_face
     url = _records(tmp_path)
-    proc, _ = run_cli("calibrate", "--sim", "--sensor", "accel", "--write", "--records", url)
+    proc, _ = run_cli("calibrate", "--input", src, "--sensor", "accel", "--write", "--records", url)
     assert proc.returncode == 2
-    assert "no accel calibration characteristic" in proc.stderr
+    assert "--write needs a unit" in proc.stderr
     assert len(proc.stderr.splitlines()) == 1
+    proc, _ = run_cli("calibrate", "--input", src, "--sensor", "gyro", "--accel-errors")
+    assert proc.returncode == 2 and "--accel-errors needs --sim" in proc.stderr
+    proc, _ = run_cli("calibrate", "--hci", "tcp-client:127.0.0.1:9", "--accel-errors")
+    assert proc.returncode == 2 and "--accel-errors needs --sim" in proc.stderr
     proc, _ = run_cli("calibrate", "--input", src, "--sensor", "compass", "--records", url)
     assert proc.returncode == 2 and "--sensor" in proc.stderr
     no_gyro = tmp_path / "no-gyro.csv"

@@ -151,7 +151,7 @@ def test_bad_input() -> None:
 
 def test_gatt_table() -> None:
     uuids = [SERVICE_UUID, *(c.uuid for c in CHARACTERISTICS)]
-    assert len(set(uuids)) == 10
+    assert len(set(uuids)) == 11
     for u in uuids:
         parsed = uuid.UUID(u)
         assert str(parsed) == u and parsed.version == 4  # random 128-bit UUIDs
@@ -166,6 +166,7 @@ def test_gatt_table() -> None:
         "compass_status",
         "compass_command",
         "compass_refresh",
+        "compass_inertial_calibration",
     ]
     for c in CHARACTERISTICS:
         assert characteristic_by_uuid(c.uuid.upper()) is c

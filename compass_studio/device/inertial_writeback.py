@@ -64,11 +64,15 @@ def merged_inertial_calibration(
     current: InertialCalibration, calibration: AccelCalibration | GyroCalibration
 ) -> InertialCalibration:
     """`current` with the part `calibration` measures replaced (ProtocolError or ValueError
-    when it cannot be written: refused, or beyond the protocol's plausibility rules)."""
+    when it cannot be written: a verdict other than good or acceptable, or beyond the
+    protocol's plausibility rules)."""
     from compass_studio.calibration.inertial import AccelCalibration
 
-    if calibration.verdict.value == "refused":
-        raise ValueError(f"a refused calibration is not written ({'; '.join(calibration.reasons)})")
+    if not calibration.verdict.accepted:
+        raise ValueError(
+            f"verdict {calibration.verdict.value}: only a good or acceptable calibration is "
+            f"written ({'; '.join(calibration.reasons) or 'no reasons given'})"
+        )
     if isinstance(calibration, AccelCalibration):
         if calibration.model not in _WRITABLE_ACCEL_MODELS:
             raise ValueError(
