@@ -7,7 +7,7 @@ import asyncio
 
 from compass_studio.calibration.inertial import AccelCalibration, GyroCalibration
 from compass_studio.calibration.model import Verdict
-from compass_studio.device.inertial_writeback import write_inertial_calibration
+from compass_studio.device.writeback import write_inertial_calibration
 from firmware_sim.device.unit import EmulatedUnit
 from protocol import (
     COMPASS_INERTIAL_CALIBRATION,

@@ -9,8 +9,9 @@ exports the calibration file (`files.calfile.save_inertial`) and stores the reco
 (`files.records`, sensor and figures in the record's `sensor` and `inertial` columns).
 
 `--write` (live only, and only for a good or acceptable verdict) writes the calibration to the
-unit's compass_inertial_calibration (`device.inertial_writeback`: read, write with the unit's
-other part kept, read back, compare, commit, status) before the link closes.
+unit's compass_inertial_calibration (`device.writeback.write_inertial_calibration`: read,
+write with the unit's other part kept, read back, compare, commit, status) before the link
+closes.
 
 Outcomes as for the magnetometer's job: the summary when everything asked was done (whatever
 the verdict); `InertialIncomplete` (exit 1, carrying the summary) when `--write` was asked but
@@ -296,7 +297,7 @@ async def _from_stream(
 
 async def _write(session: StreamSession, summary: InertialSummary) -> InertialSummary:
     """Write the accepted calibration to the unit, on the session's connection."""
-    from compass_studio.device.inertial_writeback import write_inertial_calibration
+    from compass_studio.device.writeback import write_inertial_calibration
 
     cal = summary.accel if summary.sensor == "accel" else summary.gyro
     assert cal is not None
