@@ -101,3 +101,26 @@ def test_blas_threads_are_limited_before_numpy_loads(monkeypatch: pytest.MonkeyP
     cli._one_blas_thread()
     assert os.environ["OPENBLAS_NUM_THREADS"] == "1" and os.environ["OMP_NUM_THREADS"] == "1"
     assert os.environ["MKL_NUM_THREADS"] == "4"
+
+
+def test_calibrate_sensor_imports_no_heavy_package(tmp_path: Path) -> None:
+    """`calibrate --sensor accel|gyro --input` pays for neither scipy nor reportlab, and the
+    job's module loads numpy and the maths only when a calibration runs."""
+    rec = simulate("six-face", rate_hz=50.0, duration_s=14.0, seed=2)
+    path = tmp_path / "six-face.csv"
+    write_raw_recording(path, raw_from_sim(rec))
+    url = f"sqlite:///{tmp_path / 'records.sqlite3'}"
+    for sensor in ("gyro", "accel"):
+        names, out = imported_modules(
+            "calibrate", "--sensor", sensor, "--input", path, "--records", url, "--json"
+        )
+        assert heavy_among(names, ("scipy", "reportlab")) == set(), sensor
+        assert json.loads(out.splitlines()[-1])["written"] is False
+    probe = (
+        "import sys\n"
+        "import compass_studio.jobs.calibrate_inertial\n"
+        "maths = [m for m in sys.modules if m.startswith('compass_studio.calibration')]\n"
+        "assert not maths and 'scipy' not in sys.modules, maths\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
