@@ -810,6 +810,59 @@ def bench_inertial(tmp: Path, seeds: range) -> list[Row]:
     ]
 
 
+def _turntable_tilt_error_deg(board: Any, bias: Any = None, scale: Any = None) -> float:
+    """The firmware's accelerometer tilt (filter off) on the turntable's still poses at tilts
+    0, 20 and 40 deg: median of the larger of |roll| and |pitch| error, deg."""
+    from firmware_sim.device.native import FirmwareCompass
+
+    rec = simulate("turntable", rate_hz=50.0, duration_s=30.0, seed=1, board=board, noise_ut=0.35)
+    counts = rec.counts()
+    compass = FirmwareCompass(rate_hz=50, filter_on=False, tilt="accel")
+    if bias is not None:
+        compass.set_inertial_calibration(bias, scale)
+    out = compass.update_batch(counts.mag, counts.accel)
+    roll = np.abs(out.roll_deg - rec.truth.roll_deg)
+    pitch = np.abs(out.pitch_deg - rec.truth.pitch_deg)
+    return float(np.median(np.maximum(roll, pitch)))
+
+
+def bench_inertial_write(tmp: Path, seeds: range) -> list[Row]:
+    """`calibrate --sim --accel-errors --sensor accel --write` (40 s of the six-face motion at
+    50 Hz) per seed: written or not, and the firmware's tilt with what was written."""
+    from firmware_sim.world.board import BoardDistortion
+
+    written, raw, fixed, wall = 0, [], [], []
+    for seed in seeds:
+        cmd = [console_script(), "calibrate", "--sim", "--accel-errors", "--seed", str(seed)]
+        cmd += ["--sensor", "accel", "--write", "--duration", "40", "--json"]
+        cmd += ["--records", f"sqlite:///{tmp / 'inertial-write.db'}"]
+        proc, wall_s = run(cmd)  # a failed write-back (exit 1) stops the benchmark
+        wall.append(wall_s)
+        result = json.loads(proc.stdout.splitlines()[-1])
+        written += bool(result["written"])
+        board = BoardDistortion.for_unit(seed).with_accel_errors(seed)
+        raw.append(_turntable_tilt_error_deg(board))
+        fixed.append(
+            _turntable_tilt_error_deg(board, result["bias_mps2"], result["scale"])
+            if result["written"]
+            else float("nan")
+        )
+    n = len(seeds)
+    return [
+        Row(
+            f"accelerometer calibrated live and written (`--sim --accel-errors`, {n} seeds, "
+            "40 s six-face): the firmware's tilt on the turntable's still poses (median of the "
+            "larger of roll and pitch error)",
+            f"written {written}/{n}; raw {', '.join(f'{v:.2f}' for v in raw)} deg -> "
+            f"{', '.join(f'{v:.2f}' for v in fixed)} deg with the written calibration; "
+            f"command wall time {min(wall):.1f}-{max(wall):.1f} s",
+            "written; tilt error down",
+            "compass-studio calibrate --sim --accel-errors --seed N --sensor accel --write "
+            "--duration 40 --json",
+        )
+    ]
+
+
 def bench_c_sizes() -> list[Row]:
     proc, _ = run(["bash", str(REPO / "firmware_sim" / "c" / "check.sh")])
     sizes = re.findall(r"^\s*(\d+)\s+(\d+)\s+(\d+)\s+\d+\s+[0-9a-f]+\s+(\S+)$", proc.stdout, re.M)
@@ -1094,6 +1147,7 @@ BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "predictor": lambda _tmp, _a: bench_predictor(),
     "predictor-draws": lambda _tmp, _a: bench_predictor_draws(),
     "inertial": lambda tmp, a: bench_inertial(tmp, range(1, a.seeds + 1)),
+    "inertial-write": lambda tmp, a: bench_inertial_write(tmp, range(min(a.seeds, 3))),
     "replay-1gb": lambda tmp, a: bench_replay_1gb(tmp, a.big_gb),
     "heading": lambda _tmp, a: bench_heading(range(min(a.seeds, 3))),
 }

@@ -41,11 +41,15 @@ def test_c_accel_frame(native: ModuleType, case: dict[str, Any]) -> None:
     assert bytes(data).hex() == case["hex"]
 
 
-@pytest.mark.parametrize("case", cases("crc16") + cases("calibration"))
+@pytest.mark.parametrize(
+    "case", cases("crc16") + cases("calibration") + cases("inertial_calibration")
+)
 def test_c_crc16(native: ModuleType, case: dict[str, Any]) -> None:
     data = bytes.fromhex(case["hex"])
     if "model" in case:  # a calibration value: the CRC covers bytes 0-45
         assert native.crc16(data[:46]) == case["crc"]
+    elif "accel_model" in case:  # an inertial calibration value: bytes 0-51
+        assert native.crc16(data[:52]) == case["crc"]
     else:
         assert native.crc16(data) == case["crc"]
 
