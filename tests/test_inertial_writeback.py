@@ -98,3 +98,41 @@ def test_what_cannot_be_written_is_not_written() -> None:
     small = asyncio.run(write_inertial_calibration(UnitGatt(unit, mtu=23), ACCEL))
     assert small.failed_step is not None and small.failed_step.name == "mtu"
     assert gatt.writes == [] and _held(unit) == InertialCalibration.none()
+
+
+async def test_over_bleak_a_write_that_is_not_plausible_gets_its_att_error() -> None:
+    """On the virtual radio through bleak: an implausible value is refused with 0x80, a short
+    one with 0x0D, and then the write-back of a good calibration goes through."""
+    from bleak import BleakClient, BleakScanner
+    from bleak.exc import BleakGATTProtocolError
+
+    from firmware_sim.radio.bleak_backend import BumbleClient, bumble_backend_kwargs
+    from firmware_sim.radio.virtual_radio import VirtualRadio
+    from protocol import pack_inertial_calibration_fields
+
+    radio = VirtualRadio()
+    try:
+        unit = EmulatedUnit()
+        await radio.add_unit(unit)
+        device = await BleakScanner.find_device_by_name(
+            unit.name, timeout=5.0, **bumble_backend_kwargs(radio).scanner
+        )
+        assert device is not None
+        uuid = COMPASS_INERTIAL_CALIBRATION.uuid
+        implausible = pack_inertial_calibration_fields(
+            1, 10, 1, (6.0, 0.0, 0.0), (1, 1, 1, 0, 0, 0), (0.0, 0.0, 0.0)
+        )
+        async with BleakClient(device, backend=BumbleClient) as client:
+            for data, code in ((implausible, 0x80), (implausible[:50], 0x0D)):
+                try:
+                    await asyncio.wait_for(client.write_gatt_char(uuid, data, response=True), 5.0)
+                except BleakGATTProtocolError as exc:
+                    assert int(exc.code) == code
+                else:
+                    raise AssertionError(f"{data.hex()} was accepted")
+            assert _held(unit) == InertialCalibration.none()
+            report = await write_inertial_calibration(client, ACCEL)
+            assert report.ok, report.summary()
+        assert _held(unit).accel_model == 10
+    finally:
+        await radio.close()
