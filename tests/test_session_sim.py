@@ -149,7 +149,7 @@ async def test_buffer_refresh_is_written_at_start_only_when_asked() -> None:
         await session.start(StreamConfig(rate_hz=50, refresh_hz=2))
         await session.stop()
         assert await session.compass.read_refresh() == Refresh(2)
-    with pytest.raises(ValueError, match="0..10"):
+    with pytest.raises(ValueError, match=r"0\.\.10"):
         StreamConfig(rate_hz=50, refresh_hz=11)
 
 

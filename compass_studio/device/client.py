@@ -3,8 +3,9 @@ characteristics (Bumble's service/proxy pairing; the server side is `firmware_si
 
 Owns `CompassClient`, which wraps one connected `bleak.BleakClient` (or anything with the same
 GATT methods: tests pass fakes) and speaks `protocol`'s typed messages: `read_status`,
-`read_calibration`, `write_calibration`, `send_command`, `write_interval`, `write_ctrl`,
-`read_refresh` / `write_refresh`,
+`read_calibration`, `write_calibration`, `read_inertial_calibration`,
+`write_inertial_calibration`, `send_command`, `write_interval`, `write_ctrl`, `read_refresh` /
+`write_refresh`,
 `subscribe` / `unsubscribe` of the three notification streams. It is the only studio module that
 names a compass characteristic or calls `read_gatt_char` / `write_gatt_char` / `start_notify` /
 `stop_notify` (`tests/test_architecture.py` checks). It decodes nothing it is not asked for and
@@ -28,12 +29,21 @@ from protocol.gatt import (
     COMPASS_COMMAND,
     COMPASS_CTRL,
     COMPASS_DATA,
+    COMPASS_INERTIAL_CALIBRATION,
     COMPASS_INTERVAL,
     COMPASS_RAW,
     COMPASS_REFRESH,
     COMPASS_STATUS,
 )
-from protocol.messages import Calibration, Command, Ctrl, Interval, Refresh, Status
+from protocol.messages import (
+    Calibration,
+    Command,
+    Ctrl,
+    InertialCalibration,
+    Interval,
+    Refresh,
+    Status,
+)
 
 #: A notification's payload, as the stream's callback receives it.
 PayloadCallback = Callable[[bytearray], None]
@@ -91,6 +101,12 @@ class CompassClient:
         data = await self._gatt.read_gatt_char(COMPASS_CALIBRATION.uuid)
         return Calibration.from_bytes(bytes(data))
 
+    async def read_inertial_calibration(self) -> InertialCalibration:
+        """compass_inertial_calibration, decoded (ProtocolError if it cannot be; a unit whose
+        firmware lacks it: the GATT client's error for an unknown characteristic)."""
+        data = await self._gatt.read_gatt_char(COMPASS_INERTIAL_CALIBRATION.uuid)
+        return InertialCalibration.from_bytes(bytes(data))
+
     async def read_refresh(self) -> Refresh:
         """compass_refresh: the unit's calibration-buffer refresh while its stream is off."""
         return Refresh.from_bytes(bytes(await self._gatt.read_gatt_char(COMPASS_REFRESH.uuid)))
@@ -100,6 +116,10 @@ class CompassClient:
     async def write_calibration(self, payload: Calibration | bytes) -> None:
         """Write compass_calibration (a Calibration, or its 48 encoded bytes)."""
         await self._write(COMPASS_CALIBRATION.uuid, bytes(payload))
+
+    async def write_inertial_calibration(self, payload: InertialCalibration | bytes) -> None:
+        """Write compass_inertial_calibration (an InertialCalibration, or its 54 bytes)."""
+        await self._write(COMPASS_INERTIAL_CALIBRATION.uuid, bytes(payload))
 
     async def send_command(self, command: Command) -> None:
         """Write compass_command (COMMIT, DISCARD, ...)."""
