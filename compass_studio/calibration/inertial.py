@@ -1,7 +1,9 @@
 """Accelerometer and gyroscope calibration from the still holds of a recording.
 
-Owns `find_holds()`, `calibrate_accel()` with `AccelCalibration`, `calibrate_gyro()` with
-`GyroCalibration`, and `normal_gravity_mps2()` (a site's gravity). numpy only, pure, any
+Owns `find_holds()` (with `window_is_still()` and `face_of()`, which a live view uses to
+judge stillness and the face down by the same rules), `calibrate_accel()` with
+`AccelCalibration`, `calibrate_gyro()` with `GyroCalibration`, and `normal_gravity_mps2()` (a
+site's gravity). numpy only, pure, any
 thread (the CLI's main thread, or a worker).
 
 Models (units in every name):
@@ -50,7 +52,15 @@ from protocol import STANDARD_GRAVITY_MPS2
 
 #: distinct hold directions (> 20 deg apart) before the cross-axis terms are fitted
 FULL_MODEL_MIN_DIRECTIONS = 12
-_FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+#: the faces, named by the axis along the specific force (the axis that points up)
+FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+_FACES = FACES
+#: `find_holds()`'s defaults: the window judged still or not (s), the largest accelerometer
+#: standard deviation (m/s^2) and gyroscope rate (rad/s) of a still window, the shortest hold (s)
+HOLD_WINDOW_S = 0.5
+HOLD_ACCEL_STD_MPS2 = 0.05
+HOLD_GYRO_RADPS = 0.05
+MIN_HOLD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -72,10 +82,10 @@ def find_holds(
     accel_mps2: npt.ArrayLike,
     gyro_radps: npt.ArrayLike | None = None,
     *,
-    window_s: float = 0.5,
-    accel_std_mps2: float = 0.05,
-    gyro_radps_max: float = 0.05,
-    min_hold_s: float = 1.0,
+    window_s: float = HOLD_WINDOW_S,
+    accel_std_mps2: float = HOLD_ACCEL_STD_MPS2,
+    gyro_radps_max: float = HOLD_GYRO_RADPS,
+    min_hold_s: float = MIN_HOLD_S,
 ) -> list[Hold]:
     """The still stretches of a recording (see the module docstring)."""
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -100,6 +110,25 @@ def find_holds(
             lo = last.start
         holds.append(Hold(lo, hi, float(t[lo]), float(t[hi - 1])))
     return [h for h in holds if h.duration_s >= min_hold_s]
+
+
+def window_is_still(
+    accel_mps2: npt.ArrayLike,
+    gyro_radps: npt.ArrayLike | None = None,
+    *,
+    accel_std_mps2: float = HOLD_ACCEL_STD_MPS2,
+    gyro_radps_max: float = HOLD_GYRO_RADPS,
+) -> bool:
+    """Whether one window of samples is still by `find_holds()`'s rule (gyro None or NaN rows:
+    by the accelerometer alone)."""
+    a = np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3)
+    g = None if gyro_radps is None else np.asarray(gyro_radps, dtype=np.float64).reshape(-1, 3)
+    return len(a) > 0 and _window_still(a, g, accel_std_mps2, gyro_radps_max)
+
+
+def face_of(accel_mps2: npt.ArrayLike) -> str:
+    """The face (one of `FACES`) a still unit reading `accel_mps2` (a mean, m/s^2) lies on."""
+    return _face(np.asarray(accel_mps2, dtype=np.float64).reshape(3))
 
 
 def _window_still(

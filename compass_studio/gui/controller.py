@@ -3,7 +3,8 @@ data and signals out (the acconeer pattern: device I/O -> one model -> views).
 
 Owns `StudioController`: the link for the program's lifetime (reopened only when the emulated
 unit's motion changes), the `StreamSession`, the `RawFeed` into the `LiveCalibrator`, the latest
-interference inspection, the write-back and the calibration export/record.
+interference inspection, the write-back and the calibration export/record, and the
+accelerometer and gyroscope calibration (`imu`, an `ImuCalibration` fed from the same raw feed).
 
 Threads: every method runs on the one asyncio loop, which qasync runs on the Qt GUI thread.
 BLE notification callbacks (inside `StreamSession`) only append to ring buffers; nothing here
@@ -44,6 +45,7 @@ from compass_studio.device.session import SessionError, SessionState, StreamConf
 from compass_studio.device.writeback import WriteBackReport, discard_calibration, write_calibration
 from compass_studio.files import calfile, records
 from compass_studio.gui.busy import Busy, BusyTracker
+from compass_studio.gui.imu_calibration import ImuCalibration, InertialWriter
 from compass_studio.gui.options import GuiOptions
 from compass_studio.gui.qa_export import SessionCalibration, studio_qa_report
 from compass_studio.report import UnitIdentity, write_qa_report
@@ -74,6 +76,15 @@ SCAN_TIMEOUT_S = 2.0
 CONNECT_TIMEOUT_S = 10.0
 
 _LINK_ERRORS = (LinkError, SessionError, BleakError, TimeoutError, OSError, ProtocolError)
+
+
+def _serial_of(text: str) -> int | None:
+    """A recording's `# serial:` (0x... or decimal); None when absent or not a number."""
+    text = text.strip()
+    try:
+        return int(text, 0) if text else None
+    except ValueError:
+        return None
 
 
 async def _bounded(coro: Coroutine[Any, Any, Any], timeout_s: float, what: str) -> None:
@@ -145,6 +156,9 @@ class StudioController(QObject):
         self.replay_source: ReplaySource | None = None
         #: the studio's own calibrator while a batch's unit is in focus (None: none in focus)
         self._own_calibrator: LiveCalibrator | None = None
+        #: the guided accelerometer and gyroscope calibration (fed in `pump()` once started)
+        self.imu = ImuCalibration(self._imu_context, self)
+        self.imu.sig_message.connect(self.sig_message)
         site = options.site()
         if site is not None:
             self.set_site(site)
@@ -349,6 +363,7 @@ class StudioController(QObject):
             self.session = session
             self.feed.restart(session)
             self.reset_calibration()
+            self.imu.stop()  # its samples were of the unit before
             await self.read_status()
             await self.read_unit_calibration()
             self._forget_session_of_other_unit()
@@ -634,6 +649,54 @@ class StudioController(QObject):
         self.sig_site_changed.emit(self.expected)
         return self.expected
 
+    # ------------------------------------------------------------------ IMU calibration
+
+    def _imu_context(self) -> tuple[str, int | None, str | None, tuple[float, float] | None]:
+        """Where the IMU procedure's samples come from: (source, serial, firmware, site)."""
+        what = "the studio's six-position procedure"
+        replay = self.replay_source
+        if replay is not None:
+            meta = replay.recording.metadata
+            return (
+                f"{what}, replaying {replay.recording.path}",
+                _serial_of(meta.get("serial", "")),
+                meta.get("firmware") or None,
+                self.site,
+            )
+        st = self.unit_status
+        unit = self.session.unit if self.session is not None else None
+        name = f"{unit.name} ({unit.address}) on the " if unit is not None else ""
+        return (
+            f"{what}, {name}{self.link_description}",
+            st.serial if st else None,
+            ".".join(str(v) for v in st.firmware_version) if st else None,
+            self.site,
+        )
+
+    def set_inertial_writer(self, writer: InertialWriter | None) -> None:
+        """Connect (or drop) what writes an IMU result to the unit; the panel follows."""
+        self.imu.set_writer(writer)
+
+    async def write_inertial_calibration(self) -> bool:
+        """Write the IMU result to the connected unit through the injected writer; refused
+        (a message) without one, without a unit, or for a result of another unit."""
+        result, status = self.imu.result, self.unit_status
+        if self.imu.writer is None or result is None or not self.connected:
+            return await self.imu.write(self.connected)  # says why not
+        if status is None or result.serial != status.serial:
+            recorded = "no unit" if result.serial is None else f"unit 0x{result.serial:08X}"
+            connected = f"0x{status.serial:08X}" if status else "unknown (no status read)"
+            self._error(
+                f"the IMU calibration is of {recorded}; the connected unit is {connected}: "
+                "not written"
+            )
+            return False
+        self._busy_enter(Busy.WRITING)
+        try:
+            return await self.imu.write(self.connected)
+        finally:
+            self._busy_leave(Busy.WRITING)
+
     # ------------------------------------------------------------------ display-timer work
 
     @property
@@ -655,11 +718,14 @@ class StudioController(QObject):
             return
         self.replay_source = None
         self.reset_calibration()
+        self.imu.stop()
         self.feed.restart(self.session)
 
     def restart_feed(self) -> None:
-        """Before a seek in the replay: the fit starts over with what is pushed next."""
+        """Before a seek in the replay: the fit starts over with what is pushed next (the IMU
+        procedure stops: its holds would join across the jump)."""
         self.reset_calibration()
+        self.imu.stop()
         self.feed.restart(self.view_source)
 
     def focus_batch_unit(
@@ -692,7 +758,8 @@ class StudioController(QObject):
             return
         self._feed_due_s = now_s + FEED_PERIOD_S
         self.feed.keep_recent(int(INTERFERENCE_WINDOW_S * 200))
-        self.feed.drain(source, self.calibrator)
+        fed = self.feed.drain(source, self.calibrator)
+        self.imu.feed_from(self.feed, fed)
         self._keep_accepted()
         self._maybe_inspect()
 

@@ -50,6 +50,7 @@ from compass_studio.gui.display_clock import DisplayClock
 from compass_studio.gui.ellipsoid_view import EllipsoidView
 from compass_studio.gui.gl_support import gl_unavailable_reason
 from compass_studio.gui.heading_plot import HeadingPlot
+from compass_studio.gui.imu_panel import ImuPanel
 from compass_studio.gui.interference_panel import InterferencePanel
 from compass_studio.gui.link_banner import LinkBanner
 from compass_studio.gui.live_recorder import LiveRecorder, RecorderError, recording_metadata
@@ -143,6 +144,8 @@ class MainWindow(QMainWindow):
         if self.gl_reason is not None:
             log.info("3D ellipsoid view off: %s", self.gl_reason)
             self.ellipsoid_view.set_gl_note(f"(3D view off: {self.gl_reason}.)")
+        self.imu_panel = ImuPanel()
+        self.tabs.addTab(self.imu_panel, "IMU calibration")
         self.tabs.setCurrentIndex(TAB_ELLIPSOID)
         centre_split = QSplitter(Qt.Orientation.Vertical)
         centre_split.addWidget(self.heading_plot)
@@ -190,6 +193,7 @@ class MainWindow(QMainWindow):
         self._wire()
         self._wire_plot_tools()
         self._wire_record_replay()
+        self._wire_imu()
         self.menu_actions = install_menus(self)
         self.batch_panel = install_batch(self)  # the Batch tab, Unit > Run batch
         self._add_record_replay_menu()
@@ -244,6 +248,44 @@ class MainWindow(QMainWindow):
         for view in (self.heading_plot, self.raw_plot, self.ellipsoid_view):
             enable_mouse(view)
         self.set_window_s(bar.window_s())
+
+    def _wire_imu(self) -> None:
+        c, panel = self.controller, self.imu_panel
+        imu = c.imu
+        panel.sig_start_requested.connect(imu.start)
+        panel.sig_compute_requested.connect(imu.compute)
+        panel.sig_save_requested.connect(self._on_imu_save_requested)
+        panel.sig_write_requested.connect(
+            lambda: c.spawn(c.write_inertial_calibration(), "write the IMU calibration")
+        )
+        imu.sig_result.connect(panel.show_result)
+        imu.sig_changed.connect(self._on_imu_changed)
+        imu.sig_written.connect(panel.show_written)
+        imu.sig_writer_changed.connect(panel.set_writer_connected)
+        panel.set_writer_connected(imu.writer is not None)
+
+    def _on_imu_changed(self) -> None:
+        """Started, started over or stopped: the panel shows it now, not at the next tick."""
+        self.imu_panel.show_result(None)
+        self.imu_panel.refresh(self.controller.imu.procedure.view())
+
+    def _on_imu_save_requested(self) -> None:
+        result = self.controller.imu.result
+        if result is None:
+            return
+        name = f"imu-{result.serial:08X}.json" if result.serial is not None else "imu.json"
+        path = self._ask_path(
+            "Save the IMU calibration (NAME-accel.json and NAME-gyro.json)",
+            name,
+            "Calibration JSON (*.json)",
+            save=True,
+        )
+        if path is not None:
+            self.save_imu_calibration(path)
+
+    def save_imu_calibration(self, path: Path) -> asyncio.Task[object]:
+        """The IMU result's files beside `path` and its records (on an executor)."""
+        return self.controller.spawn(self.controller.imu.save(path), "save the IMU calibration")
 
     def apply_north(self) -> None:
         """Headings against the chosen north, with the declination at the site and date."""
@@ -673,6 +715,9 @@ class MainWindow(QMainWindow):
                 self.interference_panel.refresh(c.interference)
             elif tab == TAB_3D and self.ellipsoid_3d is not None:
                 self.ellipsoid_3d.refresh(session, snapshot)
+            if self.tabs.currentWidget() is self.imu_panel:
+                self.imu_panel.refresh(c.imu.procedure.view())
+                self.imu_panel.set_can_write(c.connected and c.busy is Busy.NONE)
             self.coverage_map.refresh(snapshot)
             self.calibration_panel.refresh(snapshot, c.connected and c.busy is Busy.NONE)
             if self.ticks % 10 == 0:

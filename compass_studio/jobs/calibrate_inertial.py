@@ -1,8 +1,10 @@
 """The `calibrate --sensor accel|gyro` job: accelerometer or gyroscope calibration from the
 still holds of a raw stream or a raw recording.
 
-Owns `InertialOptions`, `InertialSummary`, `InertialIncomplete`, `run_calibrate_inertial` and
-`summary_json` (the `--json` object). The maths is `calibration.inertial` (holds, the
+Owns `InertialOptions`, `InertialSummary`, `InertialIncomplete`, `run_calibrate_inertial`,
+`summary_json` (the `--json` object), and the two steps the studio's guided procedure shares
+with it: `calibrate_samples` (raw rows to a calibration) and `save_summary` (the file and the
+record). The maths is `calibration.inertial` (holds, the
 accelerometer's ellipsoid fit, the gyroscope's bias and noise); this job collects the samples
 (a `StreamSession` with the raw stream on, or a raw recording read a chunk at a time), runs it,
 exports the calibration file (`files.calfile.save_inertial`) and stores the record
@@ -48,7 +50,9 @@ __all__ = [
     "InertialIncomplete",
     "InertialOptions",
     "InertialSummary",
+    "calibrate_samples",
     "run_calibrate_inertial",
+    "save_summary",
     "summary_json",
 ]
 
@@ -171,20 +175,31 @@ class _Samples:
         )
 
 
+def calibrate_samples(
+    sensor: str,
+    t_s: FloatArray,
+    accel_mps2: FloatArray,
+    gyro_radps: FloatArray,
+    gravity_mps2: float,
+) -> tuple[AccelCalibration | None, GyroCalibration | None]:
+    """`sensor`'s calibration from raw rows (gyro NaN rows: not measured), the holds found in
+    them; any thread (the studio runs it on a worker). BadInput: gyro asked, none measured."""
+    measured = np.all(np.isfinite(gyro_radps), axis=1)
+    if sensor == "gyro" and not measured.any():
+        raise BadInput("--sensor gyro: the recording has no gyroscope values")
+    gyro_for_holds = gyro_radps if measured.all() else None  # a hold is still by its accel alone
+    holds = find_holds(t_s, accel_mps2, gyro_for_holds)
+    if sensor == "accel":
+        return calibrate_accel(
+            t_s, accel_mps2, gyro_for_holds, gravity_mps2=gravity_mps2, holds=holds
+        ), None
+    return None, calibrate_gyro(t_s, accel_mps2, gyro_radps, holds=holds)
+
+
 def _calibrate(
     sensor: str, samples: _Samples, gravity_mps2: float
 ) -> tuple[AccelCalibration | None, GyroCalibration | None]:
-    t_s, accel, gyro = samples.arrays()
-    measured = np.all(np.isfinite(gyro), axis=1)
-    if sensor == "gyro" and not measured.any():
-        raise BadInput("--sensor gyro: the recording has no gyroscope values")
-    gyro_for_holds = gyro if measured.all() else None  # a hold is still by its accel alone
-    holds = find_holds(t_s, accel, gyro_for_holds)
-    if sensor == "accel":
-        return calibrate_accel(
-            t_s, accel, gyro_for_holds, gravity_mps2=gravity_mps2, holds=holds
-        ), None
-    return None, calibrate_gyro(t_s, accel, gyro, holds=holds)
+    return calibrate_samples(sensor, *samples.arrays(), gravity_mps2)
 
 
 def _from_recording(options: InertialOptions, gravity_mps2: float) -> InertialSummary:
@@ -323,13 +338,20 @@ async def run_calibrate_inertial(options: InertialOptions) -> InertialSummary:
         if options.link is None:
             raise BadInput("calibrate needs --input RECORDING.csv or a unit")
         summary = await run_ble(_from_stream(options, options.link, gravity), options.link)
+    summary = save_summary(options, summary)
+    if summary.failures:
+        raise InertialIncomplete(summary)
+    return summary
+
+
+def save_summary(options: InertialOptions, summary: InertialSummary) -> InertialSummary:
+    """Export the calibration file (`options.out`, if any) and store the record
+    (`options.records_url`; None: the default store); blocking (the studio runs it on a
+    worker). What failed is in the returned summary's `failures`."""
     failures: list[str] = []
     summary = _export(options, summary, failures)
     summary = _store(options, summary, failures)
-    summary = replace(summary, failures=tuple(failures))
-    if failures:
-        raise InertialIncomplete(summary)
-    return summary
+    return replace(summary, failures=tuple(failures))
 
 
 def _export(
