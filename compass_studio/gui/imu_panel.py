@@ -209,6 +209,8 @@ class ImuPanel(QWidget):
         results = QGridLayout()
         results.addWidget(QLabel("<b>Accelerometer</b>"), 0, 0)
         results.addWidget(self.accel_verdict, 0, 1)
+        for figures in (self.accel_figures, self.gyro_figures):
+            figures.setAlignment(Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignTop)
         results.addWidget(self.accel_figures, 1, 0, 1, 2)
         results.addWidget(QLabel("<b>Gyroscope</b>"), 0, 2)
         results.addWidget(self.gyro_verdict, 0, 3)
@@ -306,7 +308,9 @@ class ImuPanel(QWidget):
         else:
             headline, how = face_label(face)
             self.headline.setText(f"Next: {headline}")
-            self.how_to.setText(f"{how.capitalize()}; hold it still {view.hold_needed_s:g} s.")
+            self.how_to.setText(
+                f"{how[0].upper()}{how[1:]}; hold it still {view.hold_needed_s:g} s."
+            )
             on_it = view.current_face == face and view.still
             held = view.hold_s if on_it else 0.0
             self.hold_bar.setValue(round(1000 * min(1.0, held / view.hold_needed_s)))

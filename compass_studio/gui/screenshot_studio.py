@@ -1,6 +1,6 @@
 """Screenshots of the studio's heading tools, replay, records browser and batch, and its QA
-report: `python -m compass_studio.gui.screenshot_studio rose|replay|records|qa-report|batch OUT
-[--seconds S] [--size WxH] [--units K]`.
+report, and its IMU calibration: `python -m compass_studio.gui.screenshot_studio
+rose|replay|records|qa-report|batch|imu OUT [--seconds S] [--size WxH] [--units K]`.
 
 Owns the screenshot jobs (for assets/). Runs the real application stack on one qasync
 loop, as `gui.screenshot` does:
@@ -15,7 +15,10 @@ loop, as `gui.screenshot` does:
   work: OUT is the PDF (its CSV beside it);
 - `batch`: `--units` emulated units (default 8) in the emulator's second process, Unit, Run batch
   with "write when accepted"; `--seconds` into the batch the third tile is clicked (its unit in
-  the full views) and the window grabbed with the Batch tab showing.
+  the full views) and the window grabbed with the Batch tab showing;
+- `imu`: the emulated unit streaming its six-face motion at 200 Hz, the IMU calibration tab's
+  procedure started; the window grabbed mid-procedure (three faces done: `OUT-mid.png`) and
+  when the calibration is in (OUT).
 Prints one JSON line (out, platform, what was shown).
 """
 
@@ -38,7 +41,7 @@ TAMPERE = (61.4978, 23.7610)
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m compass_studio.gui.screenshot_studio")
-    parser.add_argument("what", choices=("rose", "replay", "records", "qa-report", "batch"))
+    parser.add_argument("what", choices=("rose", "replay", "records", "qa-report", "batch", "imu"))
     parser.add_argument("out", type=Path, help="PNG file to write (qa-report: the PDF)")
     parser.add_argument("--seconds", type=float, default=12.0, help="stream or play this long")
     parser.add_argument("--size", default="1366x740", help="window size WxH")
@@ -95,6 +98,10 @@ async def _shoot(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     options = GuiOptions(sim=live, auto_connect=live, location=TAMPERE, sim_nvm_dir=tmp / "nvm")
     if args.what == "batch":
         options = GuiOptions(sim=True, units=args.units, location=TAMPERE, sim_nvm_dir=tmp / "nvm")
+    if args.what == "imu":  # no site: the emulator's world has standard gravity
+        options = GuiOptions(
+            sim=True, auto_connect=True, scenario="six-face", sim_nvm_dir=tmp / "nvm"
+        )
     window = MainWindow(options, allow_gl=False)
     window.resize(width, height)
     window.show()
@@ -126,6 +133,8 @@ async def _shoot(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             result.update(await _qa_report(window, args))
         elif args.what == "batch":
             result.update(await _batch(window, args))
+        elif args.what == "imu":
+            result.update(await _imu(window, args))
         else:
             result.update(await _records(window, args))
     finally:
@@ -180,6 +189,35 @@ async def _batch(window: Any, args: argparse.Namespace) -> dict[str, Any]:
     panel.runner.stop()
     await _wait(lambda: not panel.runner.running, 20.0)
     return {"tiles": len(tiles), "shown": shown}
+
+
+async def _imu(window: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """Stream six-face at 200 Hz, Start the procedure; grab mid-way and at the end."""
+    c, panel = window.controller, window.imu_panel
+    window.stream_controls.set_request(200, raw=True)
+    await window.start_up()
+    if not await _wait(lambda: c.streaming, 30.0):
+        raise SystemExit(f"imu: not streaming: {window.message.text()}")
+    window.tabs.setCurrentWidget(panel)
+    panel.start_button.click()
+    if not await _wait(lambda: len(c.imu.procedure.view().done) >= 3, 120.0):
+        raise SystemExit(f"imu: three faces not done: {window.message.text()}")
+    await asyncio.sleep(1.5)  # into the next move or hold
+    _save(window, args.out.with_name(args.out.stem + "-mid.png"))
+    mid = c.imu.procedure.view()
+    if not await _wait(lambda: c.imu.result is not None, 120.0):
+        raise SystemExit(f"imu: no calibration: {window.message.text()}")
+    await asyncio.sleep(0.5)
+    _save(window, args.out)
+    r = c.imu.result
+    return {
+        "mid_done": list(mid.done),
+        "mid_next": mid.next_face,
+        "accel": r.accel.verdict.value,
+        "gyro": r.gyro.verdict.value if r.gyro else None,
+        "bias_mps2": [round(v, 4) for v in r.accel.bias_mps2],
+        "missed": c.feed.missed,
+    }
 
 
 async def _qa_report(window: Any, args: argparse.Namespace) -> dict[str, Any]:

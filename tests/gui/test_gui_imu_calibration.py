@@ -24,6 +24,7 @@ from compass_studio.gui.main_window import MainWindow
 from compass_studio.gui.options import GuiOptions
 from firmware_sim.world.board import BoardDistortion
 from firmware_sim.world.physics import simulate
+from protocol import STANDARD_GRAVITY_MPS2
 from tests.support.cli import raw_from_sim
 
 from .conftest import close_window, open_window, wait_until
@@ -47,7 +48,10 @@ def _check_against_truth(result: ImuResult, board: BoardDistortion) -> None:
     assert accel.positions_seen == 6 and set(accel.faces) == set(FACE_ORDER)
     bias_error = np.abs(np.array(accel.bias_mps2) - board.accel_bias_mps2).max()
     scale = np.array(accel.scale)
-    diagonal_error = np.abs(np.diag(scale) - np.diag(board.accel_scale)).max()
+    # the emulator's world has standard gravity; the scale maps onto the gravity used (the
+    # site's when one is set: the emulated unit's, with --sim)
+    expected_diagonal = np.diag(board.accel_scale) * result.gravity_mps2 / STANDARD_GRAVITY_MPS2
+    diagonal_error = np.abs(np.diag(scale) - expected_diagonal).max()
     gyro_error = np.abs(np.array(gyro.bias_radps) - board.gyro_bias_radps).max() if gyro else 0
     print(
         f"\naccel bias error {bias_error:.5f} m/s^2, scale diagonal error "
