@@ -17,11 +17,13 @@ import math
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QFont, QPainter, QPaintEvent, QPen, QPolygonF
 from PySide6.QtWidgets import (
+    QFrame,
     QGridLayout,
     QHBoxLayout,
     QLabel,
     QProgressBar,
     QPushButton,
+    QScrollArea,
     QSizePolicy,
     QVBoxLayout,
     QWidget,
@@ -128,8 +130,9 @@ class FacePicture(QWidget):
         p.drawText(box, Qt.AlignmentFlag.AlignCenter, f"{under} side down")
 
 
-class ImuPanel(QWidget):
-    """See the module docstring."""
+class ImuPanel(QScrollArea):
+    """See the module docstring. A scroll area: the figures never widen or heighten the
+    window's minimum (it must fit a 1366x768 screen)."""
 
     sig_start_requested = Signal()
     sig_compute_requested = Signal()
@@ -218,7 +221,8 @@ class ImuPanel(QWidget):
         results.setColumnStretch(0, 1)
         results.setColumnStretch(2, 1)
 
-        layout = QVBoxLayout(self)
+        body = QWidget()
+        layout = QVBoxLayout(body)
         layout.setContentsMargins(6, 4, 6, 4)
         layout.setSpacing(4)
         layout.addLayout(guide)
@@ -228,6 +232,9 @@ class ImuPanel(QWidget):
         layout.addLayout(results)
         layout.addWidget(self.reasons)
         layout.addStretch(1)
+        self.setWidget(body)
+        self.setWidgetResizable(True)
+        self.setFrameShape(QFrame.Shape.NoFrame)
         self.set_writer_connected(False)
         self.refresh(None)
 

@@ -162,5 +162,34 @@ async def test_live_six_face_stream_at_200_hz(qtbot: QtBot) -> None:
         assert c.feed.missed == 0
         assert c.unit_status is not None and result.serial == c.unit_status.serial
         assert panel.accel_verdict.text() == "good"
+        # the window still fits a 1366x768 laptop with the tab; the figures scroll inside the
+        # tab rather than widen the window (its minimum is the other tabs')
+        minimum = window.minimumSize().expandedTo(window.minimumSizeHint())
+        assert minimum.width() <= 1366 and minimum.height() <= 740
+        body = panel.widget().minimumSizeHint()
+        hint = panel.minimumSizeHint()
+        assert hint.width() < body.width() and hint.height() < body.height()
+
+        # the seam: a writer connected is handed the result; its answer is shown as it is
+        assert not panel.write_button.isEnabled()
+        calls: list[ImuResult] = []
+
+        class Answer:
+            ok = False
+
+            def __str__(self) -> str:
+                return "compare failed (a test writer)"
+
+        async def writer(r: ImuResult) -> Any:
+            calls.append(r)
+            return Answer()
+
+        c.set_inertial_writer(writer)
+        await wait_until(lambda: panel.write_button.isEnabled(), 5, "Write to unit enabled")
+        panel.write_button.click()
+        await wait_until(lambda: bool(calls), 10, "the writer called")
+        assert calls == [result]
+        await wait_until(lambda: "not written" in panel.reasons.text(), 5, "the answer shown")
+        assert "compare failed" in panel.reasons.text()
     finally:
         await close_window(window)
