@@ -45,7 +45,12 @@ from compass_studio.device.session import SessionError, SessionState, StreamConf
 from compass_studio.device.writeback import WriteBackReport, discard_calibration, write_calibration
 from compass_studio.files import calfile, records
 from compass_studio.gui.busy import Busy, BusyTracker
-from compass_studio.gui.imu_calibration import ImuCalibration, InertialWriter
+from compass_studio.gui.imu_calibration import (
+    ImuCalibration,
+    InertialWriter,
+    SensorWriteFn,
+    per_sensor_writer,
+)
 from compass_studio.gui.options import GuiOptions
 from compass_studio.gui.qa_export import SessionCalibration, studio_qa_report
 from compass_studio.report import UnitIdentity, write_qa_report
@@ -676,6 +681,17 @@ class StudioController(QObject):
     def set_inertial_writer(self, writer: InertialWriter | None) -> None:
         """Connect (or drop) what writes an IMU result to the unit; the panel follows."""
         self.imu.set_writer(writer)
+
+    def connect_inertial_client(self, write_one: SensorWriteFn) -> None:
+        """Write IMU results with a one-sensor client function `write_one(client, cal)` on the
+        connected unit's compass client (accelerometer, then gyroscope)."""
+
+        def client() -> Any:
+            if self.session is None:
+                raise SessionError("connect to a unit first")
+            return self.session.compass
+
+        self.set_inertial_writer(per_sensor_writer(write_one, client))
 
     async def write_inertial_calibration(self) -> bool:
         """Write the IMU result to the connected unit through the injected writer; refused

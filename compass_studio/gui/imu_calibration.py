@@ -10,8 +10,10 @@ record) run on the loop's default executor, as the interference inspection does.
 back as signals on the GUI thread.
 
 Write to unit: `writer` is None until the controller is given one (the unit's accelerometer and
-gyroscope calibration characteristic and its client function come from another branch);
-`write()` then refuses with a message and the panel shows its button disabled.
+gyroscope calibration characteristic and its client function come from another branch:
+`StudioController.connect_inertial_client(write_inertial_calibration)` wraps such a one-sensor
+function with `per_sensor_writer`); until then `write()` refuses with a message and the panel
+shows its button disabled.
 """
 
 from __future__ import annotations
@@ -38,7 +40,15 @@ if TYPE_CHECKING:
     from compass_studio.device.livedata import RawFeed
     from compass_studio.jobs.calibrate_inertial import InertialSummary
 
-__all__ = ["ImuCalibration", "ImuResult", "InertialWriter", "save_paths"]
+__all__ = [
+    "ImuCalibration",
+    "ImuResult",
+    "ImuWriteAnswer",
+    "InertialWriter",
+    "SensorWriteFn",
+    "per_sensor_writer",
+    "save_paths",
+]
 
 log = logging.getLogger(__name__)
 
@@ -66,8 +76,51 @@ class ImuResult:
 
 
 #: what the controller is given to write a result to the connected unit; its answer (any
-#: object; one with a false `ok` counts as failed, its `str()` is shown) or an exception
+#: object; one with a false `ok` counts as failed, its `summary()` or `str()` is shown) or an
+#: exception
 InertialWriter = Callable[[ImuResult], Awaitable[Any]]
+#: a client function writing one sensor's calibration: (the unit's client, the calibration)
+#: -> a write-back report (`ok`, `summary()`), as `write_inertial_calibration(client, cal)`
+SensorWriteFn = Callable[[Any, AccelCalibration | GyroCalibration], Awaitable[Any]]
+
+
+def _answer_text(answer: Any) -> str:
+    summary = getattr(answer, "summary", None)
+    return str(summary() if callable(summary) else answer)
+
+
+@dataclass(frozen=True)
+class ImuWriteAnswer:
+    """Each sensor's write-back report, in the order written (the first failure ends it)."""
+
+    reports: tuple[tuple[str, Any], ...]
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.reports) and all(bool(getattr(r, "ok", True)) for _, r in self.reports)
+
+    def __str__(self) -> str:
+        return "; ".join(f"{sensor}: {_answer_text(r)}" for sensor, r in self.reports)
+
+
+def per_sensor_writer(write_one: SensorWriteFn, client_of: Callable[[], Any]) -> InertialWriter:
+    """An `InertialWriter` from a one-sensor client function: the accelerometer's calibration,
+    then (when it was written and the gyroscope was measured) the gyroscope's, each on
+    `client_of()` (the connected unit's client when the write starts)."""
+
+    async def write(result: ImuResult) -> ImuWriteAnswer:
+        client = client_of()
+        reports: list[tuple[str, Any]] = []
+        for sensor, cal in (("accel", result.accel), ("gyro", result.gyro)):
+            if cal is None:
+                continue
+            report = await write_one(client, cal)
+            reports.append((sensor, report))
+            if not getattr(report, "ok", True):
+                break
+        return ImuWriteAnswer(tuple(reports))
+
+    return write
 
 
 def save_paths(path: Path) -> tuple[Path, Path]:
@@ -263,7 +316,7 @@ class ImuCalibration(QObject):
             self.sig_message.emit("error", f"IMU calibration not written: {exc}")
             return False
         ok = bool(getattr(answer, "ok", True))
-        text = str(answer) if answer is not None else "written"
+        text = _answer_text(answer) if answer is not None else "written"
         self.sig_written.emit(ok, text)
         self.sig_message.emit(
             "info" if ok else "error",

@@ -84,6 +84,9 @@ class ImuProcedure:
     def __init__(self, hold_needed_s: float = HOLD_NEEDED_S) -> None:
         self.hold_needed_s = hold_needed_s
         self.started = False
+        self._forget()
+
+    def _forget(self) -> None:
         self._rows = _Rows()
         self._recent_t = np.zeros(0)
         self._recent_a = np.zeros((0, 3))
@@ -98,12 +101,13 @@ class ImuProcedure:
         self._full = False
 
     def start(self) -> None:
-        self.__init__(self.hold_needed_s)  # type: ignore[misc]
+        self._forget()
         self.started = True
 
     def stop(self) -> None:
         """Forget everything; nothing is fed until `start()`."""
-        self.__init__(self.hold_needed_s)  # type: ignore[misc]
+        self._forget()
+        self.started = False
 
     # ------------------------------------------------------------------ feeding
 

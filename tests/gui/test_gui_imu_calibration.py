@@ -170,26 +170,31 @@ async def test_live_six_face_stream_at_200_hz(qtbot: QtBot) -> None:
         hint = panel.minimumSizeHint()
         assert hint.width() < body.width() and hint.height() < body.height()
 
-        # the seam: a writer connected is handed the result; its answer is shown as it is
+        # the seam: a one-sensor client function (a test double here: the unit has no such
+        # characteristic in this branch) gets the unit's client, accel then gyro; a failed
+        # report ends the write and is shown as it is
         assert not panel.write_button.isEnabled()
-        calls: list[ImuResult] = []
+        calls: list[tuple[Any, Any]] = []
 
-        class Answer:
-            ok = False
+        class Report:
+            def __init__(self, ok: bool, text: str) -> None:
+                self.ok, self.text = ok, text
 
-            def __str__(self) -> str:
-                return "compare failed (a test writer)"
+            def summary(self) -> str:
+                return self.text
 
-        async def writer(r: ImuResult) -> Any:
-            calls.append(r)
-            return Answer()
+        async def write_one(client: Any, cal: Any) -> Report:
+            calls.append((client, cal))
+            return Report(len(calls) == 1, "ok" if len(calls) == 1 else "compare failed")
 
-        c.set_inertial_writer(writer)
+        c.connect_inertial_client(write_one)
         await wait_until(lambda: panel.write_button.isEnabled(), 5, "Write to unit enabled")
+        assert panel.write_button.toolTip() != NO_WRITER_TIP
         panel.write_button.click()
-        await wait_until(lambda: bool(calls), 10, "the writer called")
-        assert calls == [result]
+        await wait_until(lambda: len(calls) == 2, 10, "both sensors written")
+        assert c.session is not None
+        assert calls == [(c.session.compass, result.accel), (c.session.compass, result.gyro)]
         await wait_until(lambda: "not written" in panel.reasons.text(), 5, "the answer shown")
-        assert "compare failed" in panel.reasons.text()
+        assert "accel: ok; gyro: compare failed" in panel.reasons.text()
     finally:
         await close_window(window)

@@ -153,3 +153,35 @@ def test_panel_helpers() -> None:
 def test_save_paths(name: str, accel: str, gyro: str) -> None:
     a, g = save_paths(Path("/x") / name)
     assert (a.name, g.name) == (accel, gyro)
+
+
+def test_per_sensor_writer_writes_accel_then_gyro_and_stops_at_a_failure() -> None:
+    import asyncio
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from compass_studio.gui.imu_calibration import ImuResult, per_sensor_writer
+
+    accel = AccelCalibration(
+        Verdict.GOOD, (0.0,) * 3, ((1.0, 0.0, 0.0),) * 3, 0.0, 6, tuple(FACE_ORDER), 6, 7
+    )
+    gyro = GyroCalibration(Verdict.GOOD, (0.001,) * 3, (0.004,) * 3, 20.0)
+    result = ImuResult(accel, gyro, "", 100, 10.0, G, "test", 1, "1.0.0", None)
+    written: list[object] = []
+    answers = [True, True]
+
+    async def write_one(client: object, cal: object) -> SimpleNamespace:
+        written.append(cal)
+        return SimpleNamespace(ok=answers[len(written) - 1], summary=lambda: "done")
+
+    writer = per_sensor_writer(write_one, lambda: "client")
+    answer = asyncio.run(writer(result))
+    assert written == [accel, gyro] and answer.ok and str(answer) == "accel: done; gyro: done"
+    written.clear()
+    answers[0] = False
+    answer = asyncio.run(writer(result))
+    assert written == [accel] and not answer.ok  # the gyroscope's is not tried
+    written.clear()
+    answers[0] = True
+    answer = asyncio.run(writer(replace(result, gyro=None)))
+    assert written == [accel] and answer.ok
