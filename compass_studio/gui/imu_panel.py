@@ -349,6 +349,8 @@ class ImuPanel(QScrollArea):
         """The computed figures and verdicts (None: cleared)."""
         self.result = result
         self._update_buttons()
+        if self._view is not None and self._view.started:
+            self._show_guide(self._view)  # "computing…" becomes "the calibration below…"
         if result is None:
             for label in (self.accel_verdict, self.gyro_verdict):
                 self._style_verdict(label, "none")
