@@ -1,7 +1,9 @@
 """Accelerometer and gyroscope calibration from the still holds of a recording.
 
-Owns `find_holds()`, `calibrate_accel()` with `AccelCalibration`, `calibrate_gyro()` with
-`GyroCalibration`, and `normal_gravity_mps2()` (a site's gravity). numpy only, pure, any
+Owns `find_holds()` (with `window_is_still()` and `face_of()`, which a live view uses to
+judge stillness and the face by the same rules), `calibrate_accel()` with
+`AccelCalibration`, `calibrate_gyro()` with `GyroCalibration`, and `normal_gravity_mps2()` (a
+site's gravity). numpy only, pure, any
 thread (the CLI's main thread, or a worker).
 
 Models (units in every name):
@@ -24,7 +26,8 @@ all-sample algebraic fit as the magnetometer's (`scatter.fit_scatter`) solves it
 parameters (bias, symmetric S) when the holds point in at least `FULL_MODEL_MIN_DIRECTIONS`
 distinct directions (more than 20 deg apart), else 7 (bias and a diagonal S) from the six faces,
 else nothing (refused). ``S = W^-1 g / B`` from the fit's ``W^-1`` (det 1) and radius ``B``.
-`positions_seen` counts the faces (+-X, +-Y, +-Z down) that had a hold.
+`positions_seen` counts the faces that had a hold; a face is named by the device axis pointing
+up in it (`+Z`: lying flat, face up; `-Z`: upside down).
 
 Verdicts: accelerometer GOOD when all six faces were seen and the holds' RMS of ``|S (a - b)| -
 g`` is at most 0.02 m/s^2 (0.1 deg of tilt), ACCEPTABLE at most 0.05 m/s^2 (0.3 deg), POOR
@@ -50,7 +53,15 @@ from protocol import STANDARD_GRAVITY_MPS2
 
 #: distinct hold directions (> 20 deg apart) before the cross-axis terms are fitted
 FULL_MODEL_MIN_DIRECTIONS = 12
-_FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+#: the faces, named by the axis along the specific force (the axis that points up)
+FACES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+_FACES = FACES
+#: `find_holds()`'s defaults: the window judged still or not (s), the largest accelerometer
+#: standard deviation (m/s^2) and gyroscope rate (rad/s) of a still window, the shortest hold (s)
+HOLD_WINDOW_S = 0.5
+HOLD_ACCEL_STD_MPS2 = 0.05
+HOLD_GYRO_RADPS = 0.05
+MIN_HOLD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -72,10 +83,10 @@ def find_holds(
     accel_mps2: npt.ArrayLike,
     gyro_radps: npt.ArrayLike | None = None,
     *,
-    window_s: float = 0.5,
-    accel_std_mps2: float = 0.05,
-    gyro_radps_max: float = 0.05,
-    min_hold_s: float = 1.0,
+    window_s: float = HOLD_WINDOW_S,
+    accel_std_mps2: float = HOLD_ACCEL_STD_MPS2,
+    gyro_radps_max: float = HOLD_GYRO_RADPS,
+    min_hold_s: float = MIN_HOLD_S,
 ) -> list[Hold]:
     """The still stretches of a recording (see the module docstring)."""
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -100,6 +111,25 @@ def find_holds(
             lo = last.start
         holds.append(Hold(lo, hi, float(t[lo]), float(t[hi - 1])))
     return [h for h in holds if h.duration_s >= min_hold_s]
+
+
+def window_is_still(
+    accel_mps2: npt.ArrayLike,
+    gyro_radps: npt.ArrayLike | None = None,
+    *,
+    accel_std_mps2: float = HOLD_ACCEL_STD_MPS2,
+    gyro_radps_max: float = HOLD_GYRO_RADPS,
+) -> bool:
+    """Whether one window of samples is still by `find_holds()`'s rule (gyro None or NaN rows:
+    by the accelerometer alone)."""
+    a = np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3)
+    g = None if gyro_radps is None else np.asarray(gyro_radps, dtype=np.float64).reshape(-1, 3)
+    return len(a) > 0 and _window_still(a, g, accel_std_mps2, gyro_radps_max)
+
+
+def face_of(accel_mps2: npt.ArrayLike) -> str:
+    """The face (one of `FACES`) a still unit reading `accel_mps2` (a mean, m/s^2) lies on."""
+    return _face(np.asarray(accel_mps2, dtype=np.float64).reshape(3))
 
 
 def _window_still(
@@ -151,7 +181,7 @@ def _vec(v: npt.ArrayLike) -> tuple[float, float, float]:
 
 
 def _face(direction: FloatArray) -> str:
-    """Which face is down: the device axis most nearly along the specific force (up)."""
+    """The face's name: the device axis most nearly along the specific force (pointing up)."""
     axis = int(np.argmax(np.abs(direction)))
     return ("+" if direction[axis] > 0 else "-") + "XYZ"[axis]
 
@@ -208,8 +238,8 @@ def calibrate_accel(
     if model is FitModel.DIAGONAL and len(faces) < 6:
         missing = ", ".join(f for f in _FACES if f not in faces)
         return refused(
-            f"{len(faces)} of 6 faces held still (missing {missing or 'none'}): hold each face "
-            "down for a few seconds"
+            f"{len(faces)} of 6 faces held still (missing {missing or 'none'}): hold the unit "
+            "still for a few seconds with each of those axes pointing up"
         )
     try:
         result = fit_scatter(scatter_of(still), model)
