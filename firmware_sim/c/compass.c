@@ -104,6 +104,7 @@ static void restart_runtime_fit(compass_state_t *s)
     compass_runtime_fit_restart(&s->fit);
     compass_tilt_restart(&s->tilt);
     s->fusion_snap = 1;
+    memset(s->fusion_hard_iron_ut, 0, sizeof(s->fusion_hard_iron_ut));
 }
 
 /* A new stream (start): buffer, tilt, filter, FIFO and the counters from zero; the accepted
@@ -117,6 +118,7 @@ static void restart_stream(compass_state_t *s)
     compass_fusion_restart(&s->fusion);
     s->fusion_snap = 0;
     s->fusion_fits_seen = s->fit.fits_accepted;
+    memcpy(s->fusion_hard_iron_ut, s->fit.hard_iron_ut, sizeof(s->fusion_hard_iron_ut));
     compass_runtime_fit_set_interval(&s->fit, recal_interval(&s->settings));
     compass_buffer_init(&s->buffer);
     compass_runtime_fit_restart(&s->fit);
@@ -296,6 +298,7 @@ compass_status_t compass_set_runtime_fit(compass_state_t *s, uint8_t on)
     if (!on) {
         compass_runtime_fit_drop(&s->fit);
         s->fusion_snap = 1;
+        memset(s->fusion_hard_iron_ut, 0, sizeof(s->fusion_hard_iron_ut));
     }
     return COMPASS_OK;
 }
@@ -651,6 +654,10 @@ static void step_field(compass_state_t *s, sample_t *m)
     }
 }
 
+/* A refit moving the hard iron by less than this is left to the fused filter's feedback (a
+ * handover restarts the filter's field reference); a change (§4.8) or the first fit is handed. */
+#define COMPASS_FUSION_HANDOVER_MIN_UT 1.5f
+
 /* Step 5 (fused orientation only): the orientation filter on this sample (compass_fusion.h);
  * a new calibration hands its heading over at the first usable field. */
 static void step_fuse(compass_state_t *s, const int16_t gyro[3], sample_t *m)
@@ -661,8 +668,14 @@ static void step_fuse(compass_state_t *s, const int16_t gyro[3], sample_t *m)
         return;
     }
     if (s->fit.fits_accepted != s->fusion_fits_seen) {
+        const float *v = s->fit.hard_iron_ut, *h = s->fusion_hard_iron_ut;
+        float dx = v[0] - h[0], dy = v[1] - h[1], dz = v[2] - h[2];
         s->fusion_fits_seen = s->fit.fits_accepted;
-        s->fusion_snap = 1;
+        if (dx * dx + dy * dy + dz * dz >
+            COMPASS_FUSION_HANDOVER_MIN_UT * COMPASS_FUSION_HANDOVER_MIN_UT) {
+            memcpy(s->fusion_hard_iron_ut, v, sizeof(s->fusion_hard_iron_ut));
+            s->fusion_snap = 1;
+        }
     }
     in.gyro_radps = fused_gyro_radps(s, gyro, w);
     in.gyro_saturated = m->sat_gyro;

@@ -151,7 +151,8 @@ typedef struct {
     float last_dip_deg;
     float last_field_ut;
     uint32_t counter; /* samples since start */
-    uint32_t fusion_fits_seen; /* fits_accepted the fused heading was last aligned to */
+    uint32_t fusion_fits_seen; /* fits_accepted the fused heading last looked at */
+    float fusion_hard_iron_ut[3]; /* runtime hard iron the fused heading was last handed */
     uint8_t running;
     uint8_t saturation_seen;
     uint8_t fusion_snap; /* 1: the calibration changed; the fused heading takes it over */

@@ -352,6 +352,7 @@ void compass_runtime_fit_drop(compass_runtime_fit_t *rf)
     rf->fit_samples = 0;
     rf->change_tol_ut = 0.0f;
     rf->last_status = COMPASS_FIT_NOT_RUN;
+    rf->refill_cells = 0;
     clear_marks(rf);
 }
 
@@ -359,6 +360,7 @@ void compass_runtime_fit_restart(compass_runtime_fit_t *rf)
 {
     rf->samples_since_attempt = 0;
     rf->last_status = COMPASS_FIT_NOT_RUN;
+    rf->refill_cells = 0;
     clear_marks(rf); /* the buffer restarts: its cells are new */
 }
 
@@ -410,6 +412,10 @@ static int accepts(const compass_runtime_fit_t *rf, const compass_fit_result_t *
     if (cur->n_off >= COMPASS_FIT_CHANGE_CELLS && res->fit_error_pct < cur->fit_error_pct &&
         consistent(rf, res)) {
         return 1; /* stale: many orientations off it, and the new fit explains them better */
+    }
+    if (res->n_samples <= rf->refill_cells && res->fit_error_pct < cur->fit_error_pct &&
+        consistent(rf, res)) {
+        return 1; /* refilling after a change: all cells are new, the fit explains them better */
     }
     return res->fit_error_pct <= rf->fit_error_aged_pct || res->n_samples >= rf->fit_samples + more;
 }
@@ -493,8 +499,10 @@ static void change_attempt(compass_runtime_fit_t *rf, compass_buffer_t *buf, uin
     if (res.status != COMPASS_FIT_OK) {
         return;
     }
+    n = compass_buffer_count(buf);
     compass_buffer_drop_before(buf, rf->change_since, now); /* they hold the old hard iron */
     accept(rf, &res);
+    rf->refill_cells = n; /* until the buffer holds as many again, refit as cells come in */
 }
 
 void compass_runtime_fit_note(compass_runtime_fit_t *rf, compass_buffer_t *buf, unsigned cell,

@@ -108,6 +108,7 @@ typedef struct {
     uint8_t marked[COMPASS_CELL_MASK_BYTES]; /* bit per cell (cell = i*49 + j*7 + k) */
     uint8_t have_fit;          /* 1: an accepted fit is in use */
     uint8_t last_status;       /* compass_fit_status_t of the last attempt */
+    uint16_t refill_cells;     /* after a change: cells the buffer held before it (0: none) */
 } compass_runtime_fit_t;
 
 /* No fit, counters zero, periodic attempts every interval_samples (> 0). */
