@@ -54,6 +54,34 @@ def test_replay_with_a_calibration_file_follows_the_step() -> None:
     assert r.recovered_after_s <= BACK_WITHIN_S
 
 
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_after_a_change_the_fit_keeps_up_as_the_buffer_refills(seed: int) -> None:
+    """The change refit empties the cells of the old hard iron; until the buffer holds as many
+    cells again, each fit of the new cells replaces the one in use (before: a fit on 8 or more
+    cells more was needed, the fit in use lagged 11-14 cells behind the buffer)."""
+    rec = simulate("figure-eight", rate_hz=RATE_HZ, duration_s=DURATION_S, seed=seed,
+                   noise_ut=0.35, hard_iron_step=(STEP_UT, STEP_S))  # fmt: skip
+    c = rec.counts()
+    fw = FirmwareCompass(rate_hz=RATE_HZ, filter_on=True, tilt="gyro")
+    rows = []
+    for k in range(0, len(rec), RATE_HZ // 2):
+        sl = slice(k, k + RATE_HZ // 2)
+        fw.update_batch(c.mag[sl], c.accel[sl], c.gyro[sl])
+        d = fw.diagnostics()
+        rows.append((d.buffer_count, d.fit_samples))
+    counts = np.array(rows)
+    drops = np.flatnonzero(np.diff(counts[:, 0]) < -20)
+    assert drops.size == 1  # one change refit, the old cells emptied
+    full = counts[drops[0], 0]
+    refill = counts[drops[0] + 1 :]
+    refill = refill[refill[:, 0] <= full]
+    lag = refill[:, 0] - refill[:, 1]
+    print(f"buffer {full} -> {refill[0, 0]} cells at the change refit; over the refill the fit in "
+          f"use is at most {lag.max()} cells behind the buffer")  # fmt: skip
+    assert refill[-1, 0] == full  # it did refill
+    assert lag.max() < 8
+
+
 def test_a_passing_magnet_does_not_move_the_fit() -> None:
     """Calibrated on a figure-eight, then lying still while a magnet passes at 8 cm for 12 s:
     the cell it lies in goes off the fit and back; no refit is accepted, the hard iron stays."""

@@ -68,11 +68,39 @@ def test_the_fused_heading_follows_a_9_ut_step(seed: int) -> None:
     )
     assert r.before_rms_deg < 3.0  # the fused level on a figure-eight, not a broken one
     assert r.recovered_after_s <= BACK_WITHIN_S
+    assert r.worst_rms_after_deg < r.limit_deg
+
+
+def _stored_step(runtime_fit: bool) -> tuple[heading_accuracy.Recovery, np.ndarray, np.ndarray]:
+    """The contract's step (seed 2, 9 uT at 60 s of a 150 s figure-eight) on the board's true
+    calibration from before it, fused: the recovery, the runtime fit's residual hard iron at the
+    end and the step as the stored calibration sees it, W^-1 step (uT)."""
+    rec = simulate("figure-eight", rate_hz=RATE_HZ, duration_s=150.0, seed=2, noise_ut=0.35,
+                   hard_iron_step=(9.0, 60.0))  # fmt: skip
+    board = rec.truth.board
+    c = rec.counts()
+    fw = FirmwareCompass(rate_hz=RATE_HZ, filter_on=True, tilt="fused", runtime_fit=runtime_fit)
+    fw.set_stored_calibration(board.hard_iron_ut, board.soft_iron_inverse)
+    out = fw.update_batch(c.mag, c.accel, c.gyro)
+    err = heading_accuracy.heading_error_deg(out.heading_deg, rec.truth.heading_deg)
+    r = heading_accuracy.recovery_of(rec.t_s, err, RATE_HZ, 60.0)
+    step_seen = board.soft_iron_inverse @ board.hard_iron_step_ut
+    return r, np.array(fw.diagnostics().hard_iron_ut), step_seen
 
 
 def test_the_fused_heading_follows_a_step_on_a_stored_calibration() -> None:
-    r = heading_accuracy.recovery(seed=2, tilt="fused", stored=True)
+    """The runtime fit on top of the stored calibration takes the step as its residual and the
+    heading never leaves the contract's limit: the fused filter rejects the stepped field until
+    the change refit hands it the new one (a small refit in between is not handed over, which
+    would restart the filter's field reference: the heading then went 13.7 deg off). With the
+    runtime fit off the same step throws the heading off for good (a step that matters)."""
+    r, residual_ut, step_seen_ut = _stored_step(runtime_fit=True)
+    off, _, _ = _stored_step(runtime_fit=False)
+    miss_ut = float(np.linalg.norm(residual_ut - step_seen_ut))
     print(f"stored: before {r.before_rms_deg:.2f}, worst after {r.worst_rms_after_deg:.1f}, back "
-          f"{r.recovered_after_s:.1f} s after")  # fmt: skip
-    assert r.worst_rms_after_deg > r.limit_deg  # the step did throw the heading off
+          f"{r.recovered_after_s:.1f} s after; the residual {miss_ut:.2f} uT off the step; "
+          f"runtime fit off: worst after {off.worst_rms_after_deg:.1f}")  # fmt: skip
+    assert off.worst_rms_after_deg > off.limit_deg and off.recovered_after_s == np.inf
+    assert miss_ut < 1.0  # the runtime fit followed the 9 uT step
     assert r.recovered_after_s <= BACK_WITHIN_S
+    assert r.worst_rms_after_deg < r.limit_deg
