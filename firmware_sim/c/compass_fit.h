@@ -49,6 +49,11 @@ extern "C" {
  * COMPASS_FIT_CHANGE_ERR_MIN_PCT)) replaces the fit in use and the older cells are dropped
  * from the buffer (they hold the old hard iron). Otherwise it is tried again after
  * COMPASS_FIT_CHANGE_RETRY_CELLS more marks.
+ * Refill: after a change refit, until the buffer holds as many cells as it did before it
+ * (refill_cells), every valid fit that scores a lower fit error on the buffer (all of it
+ * written since the change) than the fit in use re-scored on the same cells, and is consistent,
+ * replaces it: the fit converges as new orientations come in instead of waiting for
+ * COMPASS_FIT_MORE_CELLS_MIN more cells.
  */
 #define COMPASS_FIT_MIN_DIRECTIONS 6u
 #define COMPASS_FIT_MORE_CELLS_MIN 8u
