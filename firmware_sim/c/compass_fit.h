@@ -49,6 +49,11 @@ extern "C" {
  * COMPASS_FIT_CHANGE_ERR_MIN_PCT)) replaces the fit in use and the older cells are dropped
  * from the buffer (they hold the old hard iron). Otherwise it is tried again after
  * COMPASS_FIT_CHANGE_RETRY_CELLS more marks.
+ * Refill: after a change refit, until the buffer holds as many cells as it did before it
+ * (refill_cells), every valid fit that scores a lower fit error on the buffer (all of it
+ * written since the change) than the fit in use re-scored on the same cells, and is consistent,
+ * replaces it: the fit converges as new orientations come in instead of waiting for
+ * COMPASS_FIT_MORE_CELLS_MIN more cells.
  */
 #define COMPASS_FIT_MIN_DIRECTIONS 6u
 #define COMPASS_FIT_MORE_CELLS_MIN 8u
@@ -108,6 +113,7 @@ typedef struct {
     uint8_t marked[COMPASS_CELL_MASK_BYTES]; /* bit per cell (cell = i*49 + j*7 + k) */
     uint8_t have_fit;          /* 1: an accepted fit is in use */
     uint8_t last_status;       /* compass_fit_status_t of the last attempt */
+    uint16_t refill_cells;     /* after a change: cells the buffer held before it (0: none) */
 } compass_runtime_fit_t;
 
 /* No fit, counters zero, periodic attempts every interval_samples (> 0). */
