@@ -138,24 +138,46 @@ def _quantile(values: FloatArray, q: float) -> float:
     return float(ordered[lo] + (ordered[hi] - ordered[lo]) * (position - lo))
 
 
-@functools.cache
-def _chi_table(dof: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The chi distribution with `dof` degrees of freedom, tabulated on 0-12 (beyond 12 its CDF
-    is 1 to 1e-20 for the 4-9 dimensions of a fit): (x, density, P(chi <= x))."""
-    x = np.linspace(0.0, 12.0, 12001)
-    log_density = (dof - 1) * np.log(np.maximum(x, 1e-300)) - 0.5 * x * x
+@functools.lru_cache(maxsize=16)
+def _radius_table(dof: int, residual_dof: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The distribution of a draw's radius, tabulated on 0-40: (x, density, P(radius <= x)).
+
+    With the noise variance known (`residual_dof` inf) the radius of a standard normal draw in
+    `dof` dimensions is chi distributed. A fit estimates it from its residuals (``residual_dof``
+    = samples - parameters), so the parameter error over the estimated covariance is the
+    multivariate t's: ``radius^2 / dof`` is F(dof, residual_dof) distributed, a heavier tail
+    that matters for short recordings. Beyond 40 the CDF is 1 to 1e-9 once residual_dof >= 10
+    (the fits' minimum sample counts keep it above 20)."""
+    x = np.linspace(0.0, 40.0, 40001)
+    log_x = np.log(np.maximum(x, 1e-300))
+    if math.isinf(residual_dof):
+        log_density = (dof - 1) * log_x - 0.5 * x * x
+    else:
+        nu = max(float(residual_dof), 1.0)
+        log_density = (dof - 1) * log_x - 0.5 * (dof + nu) * np.log1p(x * x / nu)
     density = np.exp(log_density - log_density.max())
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]))])
     norm = cdf[-1] * (x[1] - x[0])
     return x, density / norm, cdf / cdf[-1]
 
 
-def _radial_quantile(unit_values: FloatArray, dof: int, q: float) -> float:
+def _rounded_dof(residual_dof: float) -> float:
+    """`residual_dof` to 2 significant digits above 100 (the radius's distribution changes by
+    under 1e-4 there), so the live calibrator's refits share a few tables."""
+    if math.isinf(residual_dof) or residual_dof < 100.0:
+        return residual_dof
+    step = 10.0 ** (math.floor(math.log10(residual_dof)) - 1)
+    return round(residual_dof / step) * step
+
+
+def _radial_quantile(
+    unit_values: FloatArray, dof: int, q: float, residual_dof: float = math.inf
+) -> float:
     """The q-quantile of ``r h`` with ``h`` uniform over `unit_values` (a figure at unit radius,
-    one per direction) and ``r`` chi distributed with `dof` degrees of freedom: the t with
-    ``mean P(chi <= t / h) = q``, bracketed by the chi quantile times the smallest and largest
-    h and found by Newton steps (bisection where a step would leave the bracket)."""
-    x, density, cdf = _chi_table(dof)
+    one per direction) and ``r`` the radius of `_radius_table` (chi for a known covariance):
+    the t with ``mean P(r <= t / h) = q``, bracketed by the radius quantile times the smallest
+    and largest h and found by Newton steps (bisection where a step would leave the bracket)."""
+    x, density, cdf = _radius_table(dof, _rounded_dof(residual_dof))
     h = np.maximum(unit_values, 1e-300)
     x_q = float(np.interp(q, cdf, x))
     lo, hi = x_q * float(h.min()), x_q * float(h.max())
@@ -206,14 +228,15 @@ def predict(
     q = CONFIDENCE
     if reference is None:  # no bias: integrate the radius, the draws give the directions
         dof = len(rows)
+        nu = unc.residual_dof
         unit = z / np.linalg.norm(z, axis=0)
         along = g_h @ unit  # poses x directions
         field = g_f @ unit  # field directions x 3 x directions
         field_worst = np.sqrt(np.max(np.einsum("dcn,dcn->dn", field, field), axis=0))
         result = HeadingPrediction(
-            worst_deg=_radial_quantile(np.max(np.abs(along), axis=0), dof, q),
-            rms_deg=_radial_quantile(np.sqrt(np.mean(along * along, axis=0)), dof, q),
-            field_error_ut=_radial_quantile(field_worst, dof, q),
+            worst_deg=_radial_quantile(np.max(np.abs(along), axis=0), dof, q, nu),
+            rms_deg=_radial_quantile(np.sqrt(np.mean(along * along, axis=0)), dof, q, nu),
+            field_error_ut=_radial_quantile(field_worst, dof, q, nu),
         )
     else:
         errors = h0[:, None] + g_h @ z  # poses x draws

@@ -81,6 +81,9 @@ class FitUncertainty:
     perturbations: FloatArray  # (k, len(parameters)): one 1-sigma direction per row
     centre_ut: Vector3
     scale_ut: float
+    #: the residuals' degrees of freedom (samples - parameters) the noise variance was estimated
+    #: with; inf: the covariance is known, not estimated
+    residual_dof: float = math.inf
 
 
 @dataclass(frozen=True, eq=False)

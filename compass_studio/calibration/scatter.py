@@ -241,6 +241,7 @@ def fit_scatter(
         perturbations=readonly(rows),
         centre_ut=as_vector3(centre),
         scale_ut=scale,
+        residual_dof=float(max(n - len(rows), 1)),
     )
     offset, w_inv, field_ut = calibration_from(unc, params)
     if not (math.isfinite(field_ut) and np.all(np.isfinite(offset))):
