@@ -169,6 +169,83 @@ def test_the_radial_quantile_of_one_direction_is_the_chi_quantile(dof: int, chi_
     assert _radial_quantile(np.full(256, 2.0), dof, 0.95) == pytest.approx(2 * chi_95, rel=1e-4)
 
 
+@pytest.mark.parametrize(
+    ("dof", "residual_dof", "t_95"),
+    [(1, 10.0, 2.228139), (3, 30.0, 2.960877), (9, 30.0, 4.460521), (9, 2240.0, 4.117818)],
+)
+def test_an_estimated_noise_variance_gives_the_multivariate_t_radius(
+    dof: int, residual_dof: float, t_95: float
+) -> None:
+    """With the noise variance estimated from `residual_dof` residuals, the radius's 95 % is
+    sqrt(dof F(0.95; dof, residual_dof)) (for one dimension Student's t, 2.228 at 10)."""
+    from compass_studio.calibration.heading_error import _radial_quantile
+
+    got = _radial_quantile(np.full(256, 1.0), dof, 0.95, residual_dof)
+    assert got == pytest.approx(t_95, rel=1e-4)
+    assert got > _radial_quantile(np.full(256, 1.0), dof, 0.95)  # heavier than chi's
+
+
+def _ar1(shape: tuple[int, int], rho: float, rng: np.random.Generator) -> np.ndarray:
+    """Unit-variance AR(1) noise along the first axis (a sensor's internal low-pass)."""
+    white = rng.standard_normal(shape)
+    out = np.empty(shape)
+    out[0] = white[0]
+    for k in range(1, shape[0]):
+        out[k] = rho * out[k - 1] + np.sqrt(1.0 - rho * rho) * white[k]
+    return out
+
+
+@pytest.mark.parametrize(("rho", "least_covered"), [(0.0, 0.85), (0.5, 0.85)])
+def test_the_prediction_covers_the_truth_under_correlated_noise(
+    rho: float, least_covered: float
+) -> None:
+    """Noise correlated from sample to sample (AR(1), lag-1 correlation 0.5) adds up coherently
+    along a slow motion: its effective sample count is a third of the samples. The fit measures
+    the residuals' lag-1 correlation from the scatter's lag sum and widens its covariance; with
+    the samples' order unknown (no lag sum) the prediction covered under half of the draws."""
+    import dataclasses
+
+    site = expected_field(61.4978, 23.7610)
+    rec = simulate("figure-eight", rate_hz=50.0, duration_s=10.0, seed=217, noise_ut=0.0)
+    board = rec.truth.board
+    rng = np.random.default_rng(8)
+    covered = covered_unordered = tight = 0
+    draws = 40
+    for _ in range(draws):
+        noisy = rec.mag_ut + 0.35 * _ar1(rec.mag_ut.shape, rho, rng)
+        scat = scatter_of(np.round(noisy / 0.1) * 0.1)
+        result = fit_scatter(scat, 10)
+        unordered = fit_scatter(dataclasses.replace(scat, lag_matrix=None), 10)
+        assert np.allclose(result.offset, unordered.offset)  # the fit itself is the same
+        predicted = predict(result, site.inclination_deg).worst_deg
+        true_deg = true_heading_error_deg(
+            result.offset,
+            result.soft_iron_inverse_matrix,
+            hard_iron_ut=board.hard_iron_ut,
+            soft_iron=board.soft_iron,
+            field_ut=site.intensity_ut,
+            inclination_deg=site.inclination_deg,
+        )
+        covered += true_deg <= predicted
+        covered_unordered += true_deg <= predict(unordered, site.inclination_deg).worst_deg
+        tight += predicted <= 3 * true_deg + 0.1
+    print(f"\nrho {rho}: true <= predicted in {covered}/{draws} ({covered_unordered} unordered)")
+    assert covered >= least_covered * draws
+    assert tight >= 0.9 * draws
+    if rho > 0.0:
+        assert covered_unordered < 0.7 * draws
+
+
+def test_the_lag_sum_continues_across_chunks() -> None:
+    raw = _sphere(3000, np.random.default_rng(4))
+    acc = ScatterAccumulator()
+    for chunk in np.array_split(raw, 37):
+        acc.add(chunk)
+    chunked, whole = acc.snapshot().lag_matrix, scatter_of(raw).lag_matrix
+    assert chunked is not None and whole is not None
+    assert np.allclose(chunked, whole, rtol=1e-12, atol=1e-9)
+
+
 def test_the_prediction_is_the_quantile_of_many_draws(monkeypatch: pytest.MonkeyPatch) -> None:
     """The 95 % figures from 256 directions with the radius integrated agree with the plain
     percentiles of 40,000 draws of the same covariance (the path a biased simpler model takes,

@@ -4,7 +4,7 @@ thread, read immutable snapshots.
 Owns `LiveCalibrator` and `LiveSnapshot`.
 
 What a refit sees: every unsaturated sample fed since the last `reset()`, through the scatter
-matrix (`scatter.ScatterAccumulator`: 1,100 fixed sums, updated per sample), and the
+matrix (`scatter.ScatterAccumulator`: 1,200 fixed sums, updated per sample), and the
 selector's bounded set of distinct samples (coverage, the dip, the views). So a refit costs the
 same after ten seconds as after ten minutes, and nothing grows with the stream.
 

@@ -8,8 +8,9 @@ accumulator.
 Why a scatter matrix: the algebraic fits of `fits.py` only need ``D^T D``, the 10 x 10 sum of
 ``m(u) m(u)^T`` over the samples, with ``m(u) = [x^2, y^2, z^2, 2xy, 2xz, 2yz, x, y, z, 1]``.
 Adding a sample costs a rank-one update (and one to the third moments the covariance
-weighs the noise with, below), memory stays 1,100 numbers whatever the length of the
-recording, and every sample ever fed counts (the sample selection is for the live view only).
+weighs the noise with, and one to the lag sum of consecutive samples, below), memory stays
+1,200 numbers whatever the length of the recording, and every sample ever fed counts (the
+sample selection is for the live view only).
 
 Centring and scaling (prior-art notes: unscaled algebraic fits are measurably worse): samples are
 accumulated in fixed reference coordinates ``u = (Br - r) / 50 uT`` (r: the first sample fed);
@@ -38,6 +39,15 @@ weights are a quadratic in u (``w = q . m(u)``), so ``sum w m m^T`` is the third
 ``sum m (x) m (x) m`` (kept beside ``S``, 1000 numbers) contracted with ``q``. Equal weights
 (``s2 M^- S M^-``) put the 95 % heading error up to 1.2 % low on short recordings. The noise
 variance: ``sigma2 = s2 / mean(w)`` with the residual variance ``s2 = p^T S p / (N - dof)``.
+Correlated noise: a sensor that filters internally gives consecutive samples correlated noise,
+and along a slow motion (the monomials change little from sample to sample) it adds up
+coherently: AR(1) noise with lag-1 correlation rho has ``(1 + rho) / (1 - rho)`` times the
+parameter variance white noise has (3x at 0.5). rho is measured from the residuals,
+``p^T L p / p^T S p`` with the lag sum ``L = sum m(u_k) m(u_k-1)^T`` (`correlation_factor`),
+and ``sigma2`` scaled by that factor; the residual dof (`FitUncertainty.residual_dof`, for the
+prediction's t quantile) shrink by it. On white noise the estimate scatters by ``1 / sqrt(N)``
+about 0 and a negative one is held at 0, so the factor averages about ``1 + 0.8 / sqrt(N)``:
+the prediction 2 % higher on a 10 s figure-eight at 50 Hz, 1 % at 45 s.
 Each is stored as perturbation rows ``P`` (``Cov = P^T P``, one row per independent direction)
 in a `FitUncertainty`, which `heading_error.predict` propagates to the heading.
 """
@@ -121,12 +131,14 @@ _MOMENT_BLOCK_ROWS = 4096
 @dataclass(frozen=True, eq=False)
 class Scatter:
     """The sums behind every fit: ``sum m(u) m(u)^T`` and ``sum m (x) m (x) m`` in reference
-    coordinates (read-only)."""
+    coordinates, and the lag sum ``sum m(u_k) m(u_k-1)^T`` of consecutive samples (read-only;
+    None: the samples' order is unknown)."""
 
     reference_ut: FloatArray  # (3,) r
     matrix: FloatArray  # (10, 10)
     count: int
     moments3: FloatArray  # (10, 10, 10)
+    lag_matrix: FloatArray | None = None  # (10, 10)
 
     def normalised(self) -> tuple[FloatArray, float, FloatArray]:
         """(centre uT, RMS scale uT, S' = sum m(u') m(u')^T with u' = (Br - centre) / scale)."""
@@ -135,6 +147,13 @@ class Scatter:
 
     def normalised_moments(self) -> tuple[FloatArray, float, FloatArray, FloatArray]:
         """`normalised()` and the third moments in the same coordinates."""
+        centre_ut, scale_ut, s_norm, t3, _ = self.normalised_sums()
+        return centre_ut, scale_ut, s_norm, t3
+
+    def normalised_sums(
+        self,
+    ) -> tuple[FloatArray, float, FloatArray, FloatArray, FloatArray | None]:
+        """`normalised_moments()` and the lag sum's symmetric part in the same coordinates."""
         s, n = self.matrix, self.count
         if n < 2:
             raise FitError(f"{n} samples: nothing to fit yet")
@@ -149,8 +168,12 @@ class Scatter:
         t3 = np.tensordot(t_inv, self.moments3, axes=(1, 0))
         t3 = np.tensordot(t3, t_inv, axes=(1, 1)).transpose(0, 2, 1)
         t3 = np.tensordot(t3, t_inv, axes=(2, 1))
+        lag = None
+        if self.lag_matrix is not None:
+            lag = t_inv @ self.lag_matrix @ t_inv.T
+            lag = (lag + lag.T) / 2.0
         centre_ut = self.reference_ut + REFERENCE_SCALE_UT * c
-        return centre_ut, REFERENCE_SCALE_UT * scale, s_norm, t3
+        return centre_ut, REFERENCE_SCALE_UT * scale, s_norm, t3, lag
 
 
 class ScatterAccumulator:
@@ -160,6 +183,8 @@ class ScatterAccumulator:
         self._reference: FloatArray | None = None
         self._matrix = np.zeros((10, 10))
         self._moments3 = np.zeros((10, 10, 10))
+        self._lag = np.zeros((10, 10))
+        self._last: FloatArray | None = None  # the last sample's monomials
         self._count = 0
 
     def __len__(self) -> int:
@@ -169,10 +194,13 @@ class ScatterAccumulator:
         self._reference = None
         self._matrix = np.zeros((10, 10))
         self._moments3 = np.zeros((10, 10, 10))
+        self._lag = np.zeros((10, 10))
+        self._last = None
         self._count = 0
 
     def add(self, mag_ut: npt.ArrayLike) -> int:
-        """Add raw samples (N x 3 uT; non-finite rows are skipped); returns how many counted."""
+        """Add raw samples (N x 3 uT, in the order they were measured, each call continuing the
+        last; non-finite rows are skipped); returns how many counted."""
         raw = np.asarray(mag_ut, dtype=np.float64).reshape(-1, 3)
         raw = raw[np.all(np.isfinite(raw), axis=1)]
         if len(raw) == 0:
@@ -182,12 +210,22 @@ class ScatterAccumulator:
         m = monomials((raw - self._reference) / REFERENCE_SCALE_UT)
         self._matrix += m.T @ m
         self._moments3 += _third_moments(m)
+        self._lag += m[1:].T @ m[:-1]
+        if self._last is not None:
+            self._lag += np.outer(m[0], self._last)
+        self._last = m[-1].copy()
         self._count += len(raw)
         return len(raw)
 
     def snapshot(self) -> Scatter:
         ref = self._reference if self._reference is not None else np.zeros(3)
-        return Scatter(readonly(ref), readonly(self._matrix), self._count, readonly(self._moments3))
+        return Scatter(
+            readonly(ref),
+            readonly(self._matrix),
+            self._count,
+            readonly(self._moments3),
+            readonly(self._lag),
+        )
 
 
 def scatter_of(mag_ut: npt.ArrayLike) -> Scatter:
@@ -229,19 +267,19 @@ def fit_scatter(
         raise FitError(
             f"{scatter.count} samples: this model needs at least {MIN_SAMPLES[fit_model]}"
         )
-    centre, scale, s, t3 = scatter.normalised_moments()
+    centre, scale, s, t3, lag = scatter.normalised_sums()
     n = scatter.count
     if fit_model is FitModel.HARD_IRON:
-        params, rows, fit_error_pct, rel_rms = _sphere(s, t3, n)
+        params, rows, fit_error_pct, rel_rms, factor = _sphere(s, t3, n, lag)
     else:
-        params, rows, fit_error_pct, rel_rms = _quadric(s, t3, n, fit_model)
+        params, rows, fit_error_pct, rel_rms, factor = _quadric(s, t3, n, fit_model, lag)
     unc = FitUncertainty(
         model=fit_model,
         parameters=readonly(params),
         perturbations=readonly(rows),
         centre_ut=as_vector3(centre),
         scale_ut=scale,
-        residual_dof=float(max(n - len(rows), 1)),
+        residual_dof=float(max(n / factor - len(rows), 1.0)),
     )
     offset, w_inv, field_ut = calibration_from(unc, params)
     if not (math.isfinite(field_ut) and np.all(np.isfinite(offset))):
@@ -291,8 +329,35 @@ def _weighted(
     return (weighted + weighted.T) / 2.0, mean_w
 
 
-def _sphere(s: FloatArray, t3: FloatArray, n: int) -> tuple[FloatArray, FloatArray, float, float]:
-    """|u|^2 = [u, 1] beta by the normal equations; rows of the covariance of beta."""
+def correlation_factor(
+    s: FloatArray, lag: FloatArray | None, p_full: FloatArray, n: int, dof: int
+) -> float:
+    """How much consecutive residuals' correlation inflates the parameters' variance: the
+    long-run variance factor ``(1 + rho) / (1 - rho)`` of AR(1) noise, rho the residuals' lag-1
+    correlation ``p^T L p / p^T S p`` (a slow motion's monomials change little from sample to
+    sample, so the sums behind the fit add correlated noise coherently: its effective sample
+    count is ``n / factor``). Fitted residuals are anticorrelated by about ``-dof / (n - dof)``
+    even for white noise, which is added back; rho is held at 0 and above (noise filtered
+    inside a sensor is positively correlated, so a negative estimate is taken as white noise,
+    not as a licence to shrink the covariance) and below 0.95. 1 where the order is unknown."""
+    if lag is None:
+        return 1.0
+    rss = float(p_full @ s @ p_full)
+    if not (math.isfinite(rss) and rss > 0.0):
+        return 1.0
+    rho = float(p_full @ lag @ p_full) / rss + dof / max(n - dof, 1)
+    rho = min(max(rho, 0.0), _MAX_LAG_CORRELATION) if math.isfinite(rho) else 0.0
+    return (1.0 + rho) / (1.0 - rho)
+
+
+_MAX_LAG_CORRELATION = 0.95
+
+
+def _sphere(
+    s: FloatArray, t3: FloatArray, n: int, lag: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray, float, float, float]:
+    """|u|^2 = [u, 1] beta by the normal equations; rows of the covariance of beta; the
+    variance's correlation factor."""
     xtx = s[6:10, 6:10]
     xty = s[6:10, 0] + s[6:10, 1] + s[6:10, 2]
     yty = float(s[0:3, 0:3].sum())
@@ -306,21 +371,24 @@ def _sphere(s: FloatArray, t3: FloatArray, n: int) -> tuple[FloatArray, FloatArr
     b2 = float(beta[3] + v @ v)
     if not b2 > 0.0:
         raise FitError("hard-iron fit found no sphere (negative radius): rotate the unit more")
-    s2 = rss / max(n - 4, 1)
-    # |u|^2 - [u, 1] beta as a quadric, for the residual weights
-    weighted, mean_w = _weighted(s, t3, np.array([1, 1, 1, 0, 0, 0, *(-beta)], float), n)
+    # |u|^2 - [u, 1] beta as a quadric, for the residual weights and their correlation
+    p_full = np.array([1, 1, 1, 0, 0, 0, *(-beta)], float)
+    factor = correlation_factor(s, lag, p_full, n, 4)
+    s2 = factor * rss / max(n - 4, 1)
+    weighted, mean_w = _weighted(s, t3, p_full, n)
     cov = (s2 / mean_w) * (xtx_inv @ weighted[6:10, 6:10] @ xtx_inv)
     values, vectors = np.linalg.eigh((cov + cov.T) / 2.0)
     rows = (vectors * np.sqrt(np.clip(values, 0.0, None))).T
     fit_error_pct = 100.0 * math.sqrt(rss / n) / (2.0 * b2)
     rel_rms = math.sqrt(rss / n) / (2.0 * b2)
-    return np.asarray(beta, dtype=np.float64), rows, fit_error_pct, rel_rms
+    return np.asarray(beta, dtype=np.float64), rows, fit_error_pct, rel_rms, factor
 
 
 def _quadric(
-    s: FloatArray, t3: FloatArray, n: int, model: FitModel
-) -> tuple[FloatArray, FloatArray, float, float]:
-    """Smallest eigenvector of S' (or its diagonal-model block); rows of the covariance of p."""
+    s: FloatArray, t3: FloatArray, n: int, model: FitModel, lag: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray, float, float, float]:
+    """Smallest eigenvector of S' (or its diagonal-model block); rows of the covariance of p;
+    the variance's correlation factor."""
     diagonal = model is FitModel.DIAGONAL
     index = np.ix_(_DIAGONAL_INDEX, _DIAGONAL_INDEX)
     sub = s[index] if diagonal else s
@@ -331,13 +399,14 @@ def _quadric(
     p = vectors[:, 0]
     lam0 = max(float(p @ sub @ p), 0.0)  # the residuals' sum of squares
     dof = len(p) - 1
-    s2 = lam0 / max(n - dof, 1)
     gaps = values[1:] - values[0]
     if not np.all(gaps > 0.0):
         raise FitError("the samples do not determine an ellipsoid: rotate the unit more")
     others = vectors[:, 1:] / gaps  # M^- = others @ vectors[:, 1:].T
     p_full = np.zeros(10)
     p_full[_DIAGONAL_INDEX if diagonal else slice(None)] = p
+    factor = correlation_factor(s, lag, p_full, n, dof)
+    s2 = factor * lam0 / max(n - dof, 1)
     weighted, mean_w = _weighted(s, t3, p_full, n)
     weighted = weighted[index] if diagonal else weighted
     # Cov(p) in the basis of the other eigenvectors
@@ -350,4 +419,4 @@ def _quadric(
     b_u = float(np.linalg.det(m_u)) ** (-1.0 / 3.0)
     fit_error_pct = 50.0 * math.sqrt(lam0 / n) / (b_u * b_u)
     rel_rms = math.sqrt(lam0 / n) / (2.0 * k)  # radial residual ~ half the relative one
-    return p, rows, fit_error_pct, rel_rms
+    return p, rows, fit_error_pct, rel_rms, factor
