@@ -656,12 +656,14 @@ def _validation_runs() -> list[tuple[str, float, int, float]]:
     return runs
 
 
-def bench_predictor() -> list[Row]:
-    """The predicted heading error against the true one (emulator ground truth) over many runs:
-    each recording fed to the live calibrator whole, then its final fit."""
+def _predictor_table(seed_offset: int = 0) -> dict[str, list[tuple[str, float, float]]]:
+    """(verdict, true, predicted heading error) of each validation run, by kind of run; every
+    seed shifted by `seed_offset` (0: the README's table; other offsets: held-out boards,
+    motions and noise)."""
     site = expected_field(61.4978, 23.7610)
     table: dict[str, list[tuple[str, float, float]]] = {}
-    for scenario, duration_s, seed, noise_ut in _validation_runs():
+    for scenario, duration_s, table_seed, noise_ut in _validation_runs():
+        seed = table_seed + seed_offset
         rec = simulate(scenario, rate_hz=50, duration_s=duration_s, seed=seed, noise_ut=noise_ut)
         counts = rec.counts()
         mag_ut = counts.mag.astype(np.float64) * MAG_UT_PER_COUNT
@@ -682,6 +684,13 @@ def bench_predictor() -> list[Row]:
             ).heading_error_deg
             predicted_deg = report.figures.predicted_heading_error_deg or math.inf
         table.setdefault(key, []).append((report.verdict.value, true_deg, predicted_deg))
+    return table
+
+
+def bench_predictor() -> list[Row]:
+    """The predicted heading error against the true one (emulator ground truth) over many runs:
+    each recording fed to the live calibrator whole, then its final fit."""
+    table = _predictor_table()
     rows: list[Row] = []
     command = "bash scripts/bench.sh --only predictor"
     total = covered = tight = accepted_n = 0
@@ -709,6 +718,52 @@ def bench_predictor() -> list[Row]:
             f"predictor, all {total} runs: accepted fits whose true heading error <= predicted",
             f"{covered}/{accepted_n} ({100 * covered / max(accepted_n, 1):.0f} %); predicted <= "
             f"3 x true + 0.1 deg: {tight}/{accepted_n}",
+            ">= 95 %; all",
+            command,
+        )
+    )
+    return rows
+
+
+#: seed offsets of the held-out validation tables (the README's table is offset 0)
+_HELD_OUT_OFFSETS = range(1000, 30001, 1000)
+
+
+def bench_predictor_held_out() -> list[Row]:
+    """`bench_predictor`'s 73 runs again on held-out seeds (30 tables: other boards, motions
+    and noise, none used to design the predictor), pooled by kind of run."""
+    pooled: dict[str, list[tuple[str, float, float]]] = {}
+    for offset in _HELD_OUT_OFFSETS:
+        for key, runs in _predictor_table(offset).items():
+            pooled.setdefault(key, []).extend(runs)
+    command = "bash scripts/bench.sh --only predictor-held-out"
+    rows: list[Row] = []
+    covered = tight = accepted_n = total = 0
+    for key, runs in pooled.items():
+        accepted = [r for r in runs if r[0] in ("good", "acceptable")]
+        cov = sum(t <= p for _, t, p in accepted)
+        tgt = sum(p <= 3 * t + 0.1 for _, t, p in accepted)
+        total += len(runs)
+        accepted_n += len(accepted)
+        covered += cov
+        tight += tgt
+        if accepted:
+            rows.append(
+                Row(
+                    f"predictor held out, {key} ({len(runs)} runs)",
+                    f"{len(accepted)} accepted; true <= predicted {cov} "
+                    f"({100 * cov / len(accepted):.1f} %), predicted <= 3 true + 0.1 deg {tgt}",
+                    "",
+                    command,
+                )
+            )
+    rows.append(
+        Row(
+            f"predictor held out, all {total} runs ({len(_HELD_OUT_OFFSETS)} tables of "
+            f"{len(_validation_runs())}, seeds + {_HELD_OUT_OFFSETS[0]}..{_HELD_OUT_OFFSETS[-1]})",
+            f"{accepted_n} accepted; true <= predicted {covered} "
+            f"({100 * covered / max(accepted_n, 1):.1f} %); predicted <= 3 x true + 0.1 deg "
+            f"{tight} ({100 * tight / max(accepted_n, 1):.1f} %)",
             ">= 95 %; all",
             command,
         )
@@ -1093,6 +1148,7 @@ BENCHMARKS: dict[str, Callable[[Path, argparse.Namespace], list[Row]]] = {
     "calibration-v2": lambda tmp, a: bench_calibration_v2(tmp, range(1, a.seeds + 1)),
     "predictor": lambda _tmp, _a: bench_predictor(),
     "predictor-draws": lambda _tmp, _a: bench_predictor_draws(),
+    "predictor-held-out": lambda _tmp, _a: bench_predictor_held_out(),
     "inertial": lambda tmp, a: bench_inertial(tmp, range(1, a.seeds + 1)),
     "replay-1gb": lambda tmp, a: bench_replay_1gb(tmp, a.big_gb),
     "heading": lambda _tmp, a: bench_heading(range(min(a.seeds, 3))),
