@@ -22,9 +22,13 @@ the RMS heading error over the poses for parameter draws ``z`` from the covarian
 distributions; their 95th percentiles are the predictions. The same is done for the corrected
 field over 100 directions (uT): the partial-arc check.
 - A fit judged against its own ellipsoid has no bias, so each figure is ``|z| h(z / |z|)``
-  (homogeneous): over `DRAWS` fixed directions the radius is integrated exactly (``|z|`` is chi
-  distributed, `_radial_quantile`). The plain 95th percentile of 256 draws scattered by 3-3.5 %
-  from fit to fit (and came out 0.3-1.2 % low on average); integrated, by 1-1.2 %, unbiased.
+  (homogeneous): over `DRAWS` fixed directions the radius is integrated exactly
+  (`_radial_quantile`). The covariance's noise variance is estimated from the residuals, so
+  ``|z|`` is the multivariate t's radius on the fit's residual dof (`_radius_table`; chi's for
+  a known variance): 0.1 % wider at 45 s of 50 Hz, 0.6 % at 8 s, 1.8 % at 3 s. The plain
+  95th percentile of 256 draws scattered by 3-3.5 % from fit to fit (and came out 0.3-1.2 % low
+  on average); integrated, by 1-1.2 %, unbiased. Against 32,768 directions the fixed 256 came
+  out 0.6 % high on average (-0.4 to +2.2 % over 12 fits of the validation's motions).
 - With a `reference` (the richer fit, for a simpler model) the simpler model's own difference
   from it enters as a bias, and the figures are the plain percentiles of the `DRAWS` draws.
 """
