@@ -423,7 +423,7 @@ def markdown(rows: list[dict[str, object]], seeds: list[int]) -> str:
                 for v in r["settle_s"]  # type: ignore[attr-defined]
             )
             lines.append(f"| {r['algorithm']} | {vals} |")
-    lines += ["", "| hard-iron step 9 uT at 60 s, figure-eight | 10 s RMS before (deg) "
+    lines += ["", "| hard-iron step 9 uT at 60 s, figure-eight | RMS over the 40 s before (deg) "
               "| back within max(1.5x, +1 deg) after (s) |", "|---|---|---|"]  # fmt: skip
     for r in rows:
         if r["kind"] == "hard-iron-step":

@@ -20,8 +20,9 @@ BACK_WITHIN_S = 45.0  # the contract: back within max(1.5x, +1 deg) no later tha
 def test_runtime_fit_follows_a_9_ut_step(seed: int) -> None:
     r = mc.recovery(seed=seed, step_ut=STEP_UT, step_s=STEP_S, duration_s=DURATION_S)
     print(
-        f"seed {seed}: 10 s RMS before {r.before_rms_deg:.2f} deg, limit {r.limit_deg:.2f}, back "
-        f"{r.recovered_after_s:.1f} s after the step, worst after {r.worst_rms_after_deg:.1f}"
+        f"seed {seed}: RMS over the 40 s before {r.before_rms_deg:.2f} deg, limit "
+        f"{r.limit_deg:.2f}, back {r.recovered_after_s:.1f} s after the step, worst after "
+        f"{r.worst_rms_after_deg:.1f}"
     )
     assert r.worst_rms_after_deg > r.limit_deg  # the step did throw the heading off
     assert r.recovered_after_s <= BACK_WITHIN_S  # ... and it came back, to stay (to 90 s after)

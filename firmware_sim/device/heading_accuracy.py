@@ -3,8 +3,8 @@
 Owns the scoring of headings (`heading_error_deg`: wrapped, a sample without a valid heading
 counts as INVALID_ERROR_DEG; `windowed_rms`) and the change contract (`recovery_of`,
 `recovery`): on 50 Hz sphere-covering motion (figure-eight) with the board's hard iron stepping
-mid-run, the 10 s heading RMS just before the step, the limit max(1.5 x, +1 deg) it must come
-back within, and when it is back for good. Used by the tests, `firmware_sim/c/measure_change.py`
+mid-run, the heading's level before the step (its RMS over the LEVEL_S before it), the limit
+max(1.5 x, +1 deg) the 10 s heading RMS must come back within, and when it is back for good. Used by the tests, `firmware_sim/c/measure_change.py`
 and `scripts/bench_heading.py`. Pure numpy plus the firmware module through ctypes.
 """
 
@@ -22,12 +22,16 @@ from firmware_sim.world.physics import simulate
 FloatArray = npt.NDArray[np.float64]
 
 WINDOW_S = 10.0
+#: the level before a step is the RMS over this long before it, not one 10 s window: the fused
+#: heading's 10 s RMS on a figure-eight wanders between about 1.3 and 3.3 deg with no change at
+#: all, and a limit set from its luckiest window failed seeds 0 and 5 on runs without a step
+LEVEL_S = 40.0
 INVALID_ERROR_DEG = 180.0  # a sample without a valid heading counts as the worst error
 
 
 @dataclass(frozen=True)
 class Recovery:
-    before_rms_deg: float  # the 10 s heading RMS just before the step
+    before_rms_deg: float  # the heading RMS over the LEVEL_S before the step
     limit_deg: float  # max(1.5 x before, before + 1)
     recovered_after_s: float  # first time after the step from which every 10 s RMS is within
     worst_rms_after_deg: float  # the largest 10 s RMS after the step
@@ -49,11 +53,13 @@ def windowed_rms(err_deg: FloatArray, rate_hz: float) -> FloatArray:
 
 
 def recovery_of(t_s: FloatArray, err_deg: FloatArray, rate_hz: float, step_s: float) -> Recovery:
-    """The contract's figures from per-sample errors: the windowed RMS just before the step, and
-    the first time after which every window ending later is within the limit."""
+    """The contract's figures from per-sample errors: the level before the step (the RMS over
+    the LEVEL_S before it, or since the start if shorter), and the first time after which every
+    10 s window ending later is within the limit."""
     rms = windowed_rms(err_deg, rate_hz)
     i_step = int(np.searchsorted(t_s, step_s))
-    before = float(rms[i_step - 1])
+    i_level = int(np.searchsorted(t_s, step_s - LEVEL_S))
+    before = float(np.sqrt(np.mean(err_deg[i_level:i_step] ** 2)))
     limit = max(1.5 * before, before + 1.0)
     after = rms[i_step:]
     bad = np.flatnonzero(~(after <= limit))
