@@ -3,8 +3,9 @@
 `python firmware_sim/c/measure_change.py [--step-ut 9] [--at-s 60] [--seeds 0 1 2] [--tilt gyro]
 [--stored]` replays a 50 Hz figure-eight with a hard-iron step through the firmware module and
 prints, per seed: the heading RMS over the 40 s before the step, the limit max(1.5 x, +1 deg),
-and when the 10 s heading RMS is back within it for good (seconds after the step; a sample without a valid heading counts
-as a 180 degree error). The scoring is firmware_sim/device/heading_accuracy.py's.
+and when the 10 s heading RMS is back within it for good (seconds after the step; a sample
+without a valid heading counts as a 180 degree error). The scoring is
+firmware_sim/device/heading_accuracy.py's.
 """
 
 from __future__ import annotations

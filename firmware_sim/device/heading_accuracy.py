@@ -4,8 +4,9 @@ Owns the scoring of headings (`heading_error_deg`: wrapped, a sample without a v
 counts as INVALID_ERROR_DEG; `windowed_rms`) and the change contract (`recovery_of`,
 `recovery`): on 50 Hz sphere-covering motion (figure-eight) with the board's hard iron stepping
 mid-run, the heading's level before the step (its RMS over the LEVEL_S before it), the limit
-max(1.5 x, +1 deg) the 10 s heading RMS must come back within, and when it is back for good. Used by the tests, `firmware_sim/c/measure_change.py`
-and `scripts/bench_heading.py`. Pure numpy plus the firmware module through ctypes.
+max(1.5 x, +1 deg) the 10 s heading RMS must come back within, and when it is back for good.
+Used by the tests, `firmware_sim/c/measure_change.py` and `scripts/bench_heading.py`. Pure
+numpy plus the firmware module through ctypes.
 """
 
 from __future__ import annotations
