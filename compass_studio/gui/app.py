@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import gc
+import importlib
 import json
 import logging
 import sys
@@ -82,10 +83,17 @@ def run(
         asyncio.set_event_loop(None)
 
 
+#: imported before the freeze: the record store's SQLAlchemy, else imported at the first
+#: write-back or record mid-stream, whose new objects then cost a 46-73 ms full collection
+PRELOADED_MODULES = ("sqlalchemy", "sqlalchemy.dialects.sqlite")
+
+
 def freeze_startup_objects() -> None:
     """Collect once, then move every object alive (modules, widgets, plot items: some 170,000)
     out of the collector's reach. Otherwise each full collection walks them all on the GUI
     thread: 40-160 ms, a stall of several frames, every time enough new objects survive."""
+    for name in PRELOADED_MODULES:
+        importlib.import_module(name)
     gc.collect()
     gc.freeze()
 
