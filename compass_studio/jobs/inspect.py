@@ -219,6 +219,22 @@ def _calibration_file(text: str) -> _Calibration:
     )
 
 
+def _fit_for_inspection(report: Any) -> bool:
+    """An accepted fit, or one refused only as a partial arc whose field is pinned well below
+    the tolerance the inspection flags at: a session with interference in it makes its noise
+    look correlated, which widens the heading's prediction past a write's limits (rightly: such
+    a fit is degrees off in heading) while its |B| stays good enough to inspect against."""
+    if report.accepted:
+        return True
+    field_error_ut = report.figures.predicted_field_error_ut
+    refusals = {r.code for r in report.reasons if r.refuses}
+    return (
+        refusals <= {"partial_arc"}
+        and field_error_ut is not None
+        and field_error_ut < FIELD_TOLERANCE_UT
+    )
+
+
 def _fit_of_session(
     t: FloatArray, mag: FloatArray, accel: FloatArray, expected_field_ut: float | None
 ) -> _Calibration:
@@ -234,13 +250,17 @@ def _fit_of_session(
         calibrator.refit_now()
         snap = calibrator.wait()
     report = None if snap is None else snap.report
-    if report is not None and report.accepted and report.fit is not None:
+    if report is not None and report.fit is not None and _fit_for_inspection(report):
         from compass_studio.files.calfile import CalibrationFile
 
         fit = report.fit
+        verdict = report.verdict.value
+        if not report.accepted:
+            field_error_ut = report.figures.predicted_field_error_ut or 0.0
+            verdict += f" for writing, its |B| within {field_error_ut:.1f} uT at 95 %"
         return _Calibration(
             fit,
-            f"a fit of this session (model {int(fit.model)}, {report.verdict.value}, "
+            f"a fit of this session (model {int(fit.model)}, {verdict}, "
             f"field {fit.field_ut:.2f} uT)",
             as_file=CalibrationFile.from_report(report),
             of_session=True,
