@@ -865,25 +865,10 @@ def bench_inertial(tmp: Path, seeds: range) -> list[Row]:
     ]
 
 
-def _turntable_tilt_error_deg(board: Any, bias: Any = None, scale: Any = None) -> float:
-    """The firmware's accelerometer tilt (filter off) on the turntable's still poses at tilts
-    0, 20 and 40 deg: median of the larger of |roll| and |pitch| error, deg."""
-    from firmware_sim.device.native import FirmwareCompass
-
-    rec = simulate("turntable", rate_hz=50.0, duration_s=30.0, seed=1, board=board, noise_ut=0.35)
-    counts = rec.counts()
-    compass = FirmwareCompass(rate_hz=50, filter_on=False, tilt="accel")
-    if bias is not None:
-        compass.set_inertial_calibration(bias, scale)
-    out = compass.update_batch(counts.mag, counts.accel)
-    roll = np.abs(out.roll_deg - rec.truth.roll_deg)
-    pitch = np.abs(out.pitch_deg - rec.truth.pitch_deg)
-    return float(np.median(np.maximum(roll, pitch)))
-
-
 def bench_inertial_write(tmp: Path, seeds: range) -> list[Row]:
     """`calibrate --sim --accel-errors --sensor accel --write` (40 s of the six-face motion at
     50 Hz) per seed: written or not, and the firmware's tilt with what was written."""
+    from firmware_sim.device.heading_accuracy import accel_tilt_error_deg
     from firmware_sim.world.board import BoardDistortion
 
     written, raw, fixed, wall = 0, [], [], []
@@ -896,9 +881,9 @@ def bench_inertial_write(tmp: Path, seeds: range) -> list[Row]:
         result = json.loads(proc.stdout.splitlines()[-1])
         written += bool(result["written"])
         board = BoardDistortion.for_unit(seed).with_accel_errors(seed)
-        raw.append(_turntable_tilt_error_deg(board))
+        raw.append(accel_tilt_error_deg(board))
         fixed.append(
-            _turntable_tilt_error_deg(board, result["bias_mps2"], result["scale"])
+            accel_tilt_error_deg(board, result["bias_mps2"], result["scale"])
             if result["written"]
             else float("nan")
         )

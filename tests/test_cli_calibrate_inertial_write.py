@@ -15,46 +15,13 @@ import numpy as np
 
 from compass_studio.device.link import LinkSpec, open_link
 from compass_studio.device.session import StreamSession
-from firmware_sim.device.native import FirmwareCompass
+from firmware_sim.device.heading_accuracy import accel_tilt_error_deg
 from firmware_sim.device.nvm import Nvm, nvm_file_name
 from firmware_sim.world.board import BoardDistortion
-from firmware_sim.world.physics import simulate
 from protocol import InertialCalibration
 from tests.support.cli import run_cli
 
 SERIAL = 0x0A11
-
-
-def _tilt_error_deg(board: BoardDistortion, bias: object = None, scale: object = None) -> float:
-    """The firmware's accelerometer tilt on the board's still tilted poses: median error, deg."""
-    rec = simulate("turntable", rate_hz=50.0, duration_s=30.0, seed=1, board=board, noise_ut=0.35)
-    counts = rec.counts()
-    compass = FirmwareCompass(rate_hz=50, filter_on=False, tilt="accel")
-    if bias is not None:
-        compass.set_inertial_calibration(bias, scale)
-    out = compass.update_batch(counts.mag, counts.accel)
-    roll = np.abs(out.roll_deg - rec.truth.roll_deg)
-    pitch = np.abs(out.pitch_deg - rec.truth.pitch_deg)
-    return float(np.median(np.maximum(roll, pitch)))
-
-
-def test_accel_written_to_the_emulated_unit(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'records.db'}"
-    args = ("calibrate", "--sim", "--accel-errors", "--sensor", "accel", "--write")
-    proc, _ = run_cli(*args, "--duration", "40", "--json", "--records", url, timeout_s=240.0)
-    assert proc.returncode == 0, proc.stderr
-    result = json.loads(proc.stdout.splitlines()[-1])
-    assert result["verdict"] == "good" and result["written"] is True
-    board = BoardDistortion.for_unit(0).with_accel_errors(0)  # the --sim unit's board (seed 0)
-    bias, scale = np.array(result["bias_mps2"]), np.array(result["scale"])
-    assert np.abs(bias - board.accel_bias_mps2).max() < 0.01
-    assert np.abs(np.diag(scale) - np.diag(board.accel_scale)).max() < 0.002
-    # what the unit now applies, on that board's tilted still poses
-    raw, corrected = _tilt_error_deg(board), _tilt_error_deg(board, bias, scale)
-    print(f"\ntilt error: {raw:.3f} deg raw, {corrected:.3f} deg with the written calibration")
-    # six faces fit bias and the diagonal (7 parameters): the board's cross-axis terms (up to
-    # 0.5 %, about 0.3 deg) stay
-    assert raw > 0.5 and corrected < 0.3 and corrected < raw / 3
 
 
 def test_a_failed_write_back_is_exit_1_with_written_false(tmp_path: Path) -> None:
@@ -106,9 +73,10 @@ async def _read_unit(moniker: str) -> InertialCalibration:
             await session.close()
 
 
-def test_both_parts_survive_a_reboot_of_serve(tmp_path: Path) -> None:
+def test_both_parts_written_are_applied_and_survive_a_reboot_of_serve(tmp_path: Path) -> None:
     """Over a real HCI socket: the gyroscope written, then the accelerometer (the gyroscope's
-    bias kept), `serve` restarted on the same NVM folder, and the unit reads both back."""
+    bias kept), close to the board's truth and applied by the firmware; `serve` restarted on
+    the same NVM folder, and the unit reads both back."""
     port = _free_port()
     moniker = f"tcp-client:127.0.0.1:{port}"
     url = f"sqlite:///{tmp_path / 'records.db'}"
@@ -125,7 +93,18 @@ def test_both_parts_survive_a_reboot_of_serve(tmp_path: Path) -> None:
             assert results[sensor]["written"] is True
     finally:
         _stop(serve)
-    assert results["accel"]["model"] == 7  # six faces: bias and a diagonal scale
+    accel = results["accel"]
+    assert accel["model"] == 7  # six faces: bias and a diagonal scale
+    assert accel["verdict"] == "good"
+    board = BoardDistortion.for_unit(0).with_accel_errors(0)  # serve's unit (seed 0)
+    bias, scale = np.array(accel["bias_mps2"]), np.array(accel["scale"])
+    assert np.abs(bias - board.accel_bias_mps2).max() < 0.01
+    assert np.abs(np.diag(scale) - np.diag(board.accel_scale)).max() < 0.002
+    # what the unit now applies, on that board's tilted still poses; six faces leave the
+    # board's cross-axis terms (up to 0.5 %, about 0.3 deg)
+    raw, corrected = accel_tilt_error_deg(board), accel_tilt_error_deg(board, bias, scale)
+    print(f"\ntilt error: {raw:.3f} deg raw, {corrected:.3f} deg with the written calibration")
+    assert raw > 0.5 and corrected < 0.3 and corrected < raw / 3
     stored = Nvm(tmp_path / nvm_file_name(SERIAL), serial=SERIAL).inertial
     serve = _serve(port, tmp_path)  # the unit powers up again
     try:

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from firmware_sim.device.heading_accuracy import accel_tilt_error_deg
 from firmware_sim.device.native import FirmwareCompass, FirmwareError
 from firmware_sim.device.unit import EmulatedUnit, UnitWriteError
 from firmware_sim.world.board import BoardDistortion
@@ -110,24 +111,10 @@ def test_magnetic_and_inertial_calibrations_do_not_touch_each_other(tmp_path: Pa
     assert rebooted.calibration.model == 0 and _read(rebooted) == ACCEL
 
 
-def _tilt_error_deg(board: BoardDistortion, *, corrected: bool) -> float:
-    """Median of the larger of |roll| and |pitch| error on the turntable's still tilted poses
-    (accelerometer tilt, filter off)."""
-    rec = simulate("turntable", rate_hz=50.0, duration_s=30.0, seed=0, board=board, noise_ut=0.35)
-    counts = rec.counts()
-    compass = FirmwareCompass(rate_hz=50, filter_on=False, tilt="accel")
-    if corrected:
-        compass.set_inertial_calibration(board.accel_bias_mps2, board.accel_scale)
-    out = compass.update_batch(counts.mag, counts.accel)
-    roll = np.abs(out.roll_deg - rec.truth.roll_deg)
-    pitch = np.abs(out.pitch_deg - rec.truth.pitch_deg)
-    return float(np.median(np.maximum(roll, pitch)))
-
-
 def test_the_firmware_corrects_the_accelerometer_before_tilt() -> None:
     board = BoardDistortion.for_unit(0).with_accel_errors(0)
-    before = _tilt_error_deg(board, corrected=False)
-    after = _tilt_error_deg(board, corrected=True)
+    before = accel_tilt_error_deg(board, seed=0)
+    after = accel_tilt_error_deg(board, board.accel_bias_mps2, board.accel_scale, seed=0)
     print(f"\ntilt error on the turntable: {before:.3f} deg raw, {after:.3f} deg corrected")
     assert before > 0.5
     assert after < 0.1

@@ -5,8 +5,10 @@ counts as INVALID_ERROR_DEG; `windowed_rms`) and the change contract (`recovery_
 `recovery`): on 50 Hz sphere-covering motion (figure-eight) with the board's hard iron stepping
 mid-run, the heading's level before the step (its RMS over the LEVEL_S before it), the limit
 max(1.5 x, +1 deg) the 10 s heading RMS must come back within, and when it is back for good.
-Used by the tests, `firmware_sim/c/measure_change.py` and `scripts/bench_heading.py`. Pure
-numpy plus the firmware module through ctypes.
+Also `accel_tilt_error_deg`: the firmware's accelerometer tilt error on still tilted poses,
+with or without an inertial calibration. Used by the tests, `firmware_sim/c/measure_change.py`,
+`scripts/bench_heading.py` and `scripts/benchmarks.py`. Pure numpy plus the firmware module
+through ctypes.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from firmware_sim.device.native import FirmwareCompass
+from firmware_sim.world.board import BoardDistortion
 from firmware_sim.world.physics import simulate
 
 FloatArray = npt.NDArray[np.float64]
@@ -99,3 +102,25 @@ def recovery(
     out = fw.update_batch(counts.mag, counts.accel, None if tilt == "accel" else counts.gyro)
     err = heading_error_deg(out.heading_deg, rec.truth.heading_deg)
     return recovery_of(rec.t_s, err, rate_hz, step_s)
+
+
+def accel_tilt_error_deg(
+    board: BoardDistortion,
+    bias_mps2: npt.ArrayLike | None = None,
+    scale: npt.ArrayLike | None = None,
+    *,
+    seed: int = 1,
+) -> float:
+    """The firmware's accelerometer tilt (filter off) on the turntable's still poses tilted 0,
+    20 and 40 deg, on `board`, with the inertial calibration (bias_mps2, scale) applied when
+    given: the median of the larger of |roll| and |pitch| error, deg."""
+    rec = simulate("turntable", rate_hz=50.0, duration_s=30.0, seed=seed, board=board,
+                   noise_ut=0.35)  # fmt: skip
+    counts = rec.counts()
+    compass = FirmwareCompass(rate_hz=50, filter_on=False, tilt="accel")
+    if bias_mps2 is not None:
+        compass.set_inertial_calibration(bias_mps2, scale)
+    out = compass.update_batch(counts.mag, counts.accel)
+    roll = np.abs(out.roll_deg - rec.truth.roll_deg)
+    pitch = np.abs(out.pitch_deg - rec.truth.pitch_deg)
+    return float(np.median(np.maximum(roll, pitch)))
