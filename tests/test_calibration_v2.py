@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -110,6 +111,18 @@ def test_predicted_heading_error_bounds_the_true_one() -> None:
     assert tight >= 0.9 * draws
 
 
+def _board_heading_error_deg(result: Any, board: Any, site: Any) -> float:
+    """The true heading error of a fit of `board`'s field at `site` (the validation's poses)."""
+    return true_heading_error_deg(
+        result.offset,
+        result.soft_iron_inverse_matrix,
+        hard_iron_ut=board.hard_iron_ut,
+        soft_iron=board.soft_iron,
+        field_ut=site.intensity_ut,
+        inclination_deg=site.inclination_deg,
+    )
+
+
 def test_the_fit_is_not_biased_by_noise() -> None:
     """Noise enters the monomials squared; uncorrected, the algebraic fit of a cap (no -Z down)
     at 1.5 uT is off by 14 standard errors of the mean over 40 draws (0.48 uT). The fit removes
@@ -147,14 +160,7 @@ def test_prediction_covers_the_truth_on_an_emulated_motion() -> None:
         noisy = rec.mag_ut + rng.normal(scale=0.35, size=rec.mag_ut.shape)
         result = fit_scatter(scatter_of(np.round(noisy / 0.1) * 0.1), 10)
         predicted = predict(result, site.inclination_deg).worst_deg
-        true_deg = true_heading_error_deg(
-            result.offset,
-            result.soft_iron_inverse_matrix,
-            hard_iron_ut=board.hard_iron_ut,
-            soft_iron=board.soft_iron,
-            field_ut=site.intensity_ut,
-            inclination_deg=site.inclination_deg,
-        )
+        true_deg = _board_heading_error_deg(result, board, site)
         covered += true_deg <= predicted
         tight += predicted <= 3 * true_deg + 0.1
     print(f"\ntrue <= predicted in {covered}/{draws}, predicted <= 3 true + 0.1 in {tight}")
@@ -218,14 +224,7 @@ def test_the_prediction_covers_the_truth_under_correlated_noise(
         unordered = fit_scatter(dataclasses.replace(scat, lag_matrix=None), 10)
         assert np.allclose(result.offset, unordered.offset)  # the fit itself is the same
         predicted = predict(result, site.inclination_deg).worst_deg
-        true_deg = true_heading_error_deg(
-            result.offset,
-            result.soft_iron_inverse_matrix,
-            hard_iron_ut=board.hard_iron_ut,
-            soft_iron=board.soft_iron,
-            field_ut=site.intensity_ut,
-            inclination_deg=site.inclination_deg,
-        )
+        true_deg = _board_heading_error_deg(result, board, site)
         covered += true_deg <= predicted
         covered_unordered += true_deg <= predict(unordered, site.inclination_deg).worst_deg
         tight += predicted <= 3 * true_deg + 0.1
