@@ -276,7 +276,8 @@ def test_an_inspection_whose_link_never_comes_back_prints_what_arrived_and_exits
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 1, stderr
-    (line,) = stderr.splitlines()
-    assert "did not come back" in line or "had not come back" in line, line
+    lines = stderr.splitlines()
+    assert len(lines) == 1, stderr
+    assert "did not come back" in lines[0] or "had not come back" in lines[0], lines[0]
     summary = json.loads(stdout.strip().splitlines()[-1])
     assert summary["samples"] > 20 and summary["verdict"] in ("clean", "flagged")

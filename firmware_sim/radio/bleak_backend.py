@@ -301,6 +301,14 @@ def _gatt_error(exc: BaseException, what: str) -> BleakError:
     return BleakError(f"{what}: {exc}")
 
 
+def _cancelling() -> bool:
+    """Whether our own task is being cancelled. A request's CancelledError otherwise means
+    Bumble cancelled the pending request because the link went down, which the OS backends
+    report as a BleakError (a CancelledError escaping a job was a traceback and exit 1)."""
+    task = asyncio.current_task()
+    return task is not None and task.cancelling() > 0
+
+
 class BumbleClient(BaseBleakClient):
     """bleak client backend over the shared Bumble host of the link the device was found on."""
 
@@ -469,6 +477,10 @@ class BumbleClient(BaseBleakClient):
         peer = self._require_peer()
         try:
             return bytearray(await peer.read_value(handle))
+        except asyncio.CancelledError:
+            if _cancelling():
+                raise
+            raise BleakError(f"{what}: the connection was lost") from None
         except Exception as exc:
             raise _gatt_error(exc, what) from exc
 
@@ -476,6 +488,10 @@ class BumbleClient(BaseBleakClient):
         peer = self._require_peer()
         try:
             await peer.write_value(handle, bytes(data), with_response=response)
+        except asyncio.CancelledError:
+            if _cancelling():
+                raise
+            raise BleakError(f"{what}: the connection was lost") from None
         except Exception as exc:
             raise _gatt_error(exc, what) from exc
 
