@@ -687,6 +687,17 @@ def _predictor_table(seed_offset: int = 0) -> dict[str, list[tuple[str, float, f
     return table
 
 
+def _scored(
+    runs: list[tuple[str, float, float]],
+) -> tuple[list[tuple[str, float, float]], int, int]:
+    """The accepted (verdict, true, predicted) runs, how many of them have true <= predicted,
+    and how many predicted <= 3 x true + 0.1 deg (the issue's two conditions)."""
+    accepted = [r for r in runs if r[0] in ("good", "acceptable")]
+    covered = sum(t <= p for _, t, p in accepted)
+    tight = sum(p <= 3 * t + 0.1 for _, t, p in accepted)
+    return accepted, covered, tight
+
+
 def bench_predictor() -> list[Row]:
     """The predicted heading error against the true one (emulator ground truth) over many runs:
     each recording fed to the live calibrator whole, then its final fit."""
@@ -695,10 +706,8 @@ def bench_predictor() -> list[Row]:
     command = "bash scripts/bench.sh --only predictor"
     total = covered = tight = accepted_n = 0
     for key, runs in table.items():
-        accepted = [r for r in runs if r[0] in ("good", "acceptable")]
+        accepted, cov, tgt = _scored(runs)
         verdicts = ", ".join(f"{v} {sum(r[0] == v for r in runs)}" for v in _VERDICTS)
-        cov = sum(t <= p for _, t, p in accepted)
-        tgt = sum(p <= 3 * t + 0.1 for _, t, p in accepted)
         total += len(runs)
         accepted_n += len(accepted)
         covered += cov
@@ -740,9 +749,7 @@ def bench_predictor_held_out() -> list[Row]:
     rows: list[Row] = []
     covered = tight = accepted_n = total = 0
     for key, runs in pooled.items():
-        accepted = [r for r in runs if r[0] in ("good", "acceptable")]
-        cov = sum(t <= p for _, t, p in accepted)
-        tgt = sum(p <= 3 * t + 0.1 for _, t, p in accepted)
+        accepted, cov, tgt = _scored(runs)
         total += len(runs)
         accepted_n += len(accepted)
         covered += cov
