@@ -149,6 +149,11 @@ class Status:
             self, "samples_dropped", check_int("samples_dropped", self.samples_dropped, 0, U32_MAX)
         )
 
+    @property
+    def firmware_text(self) -> str:
+        """The firmware version as people and files write it: "1.0.0"."""
+        return ".".join(str(v) for v in self.firmware_version)
+
     @classmethod
     def from_bytes(cls, data: bytes) -> Self:
         data = check_length("compass_status", data, STATUS_LENGTH)

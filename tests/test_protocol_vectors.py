@@ -243,6 +243,7 @@ def test_status(case: dict[str, Any]) -> None:
     )
     assert Status.from_bytes(data) == status
     assert bytes(status) == data
+    assert status.firmware_text == ".".join(map(str, case["firmware_version"]))
 
 
 @pytest.mark.parametrize("case", cases("command"))

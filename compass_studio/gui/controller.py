@@ -607,7 +607,7 @@ class StudioController(QObject):
     async def _store_record(self, report: QualityReport, *, written: bool) -> None:
         status = self.unit_status
         serial = status.serial if status else None
-        firmware = ".".join(str(v) for v in status.firmware_version) if status else None
+        firmware = status.firmware_text if status else None
         location = (self.site[0], self.site[1], 0.1) if self.site else None
 
         def store() -> int:
@@ -640,7 +640,7 @@ class StudioController(QObject):
         cal = calfile.CalibrationFile.from_report(
             report,
             serial=status.serial if status else None,
-            firmware=".".join(str(v) for v in status.firmware_version) if status else None,
+            firmware=status.firmware_text if status else None,
             location=location,
         )
         calfile.save(cal, path)
@@ -680,7 +680,7 @@ class StudioController(QObject):
         return (
             f"{what}, {name}{self.link_description}",
             st.serial if st else None,
-            ".".join(str(v) for v in st.firmware_version) if st else None,
+            st.firmware_text if st else None,
             self.site,
         )
 
@@ -814,7 +814,7 @@ class StudioController(QObject):
         return UnitIdentity(
             name=getattr(status, "name", None),
             serial=st.serial if st else None,
-            firmware=".".join(str(v) for v in st.firmware_version) if st else None,
+            firmware=st.firmware_text if st else None,
             address=getattr(status, "address", None),
         )
 

@@ -48,7 +48,7 @@ FLAG_TEXT = {
 
 def status_text(status: Status) -> str:
     flags = [text for flag, text in FLAG_TEXT.items() if status.flags & flag]
-    fw = ".".join(str(v) for v in status.firmware_version)
+    fw = status.firmware_text
     fit = "n/a" if status.fit_error_pct is None else f"{status.fit_error_pct:.2f} %"
     field = "n/a" if status.field_ut is None else f"{status.field_ut:.1f} µT"
     return (

@@ -72,7 +72,7 @@ def recording_metadata(
         "unit": unit.name if unit else "unknown",
         "address": unit.address if unit else "unknown",
         "serial": f"0x{status.serial:08X}" if status else "unknown",
-        "firmware": ".".join(str(v) for v in status.firmware_version) if status else "unknown",
+        "firmware": status.firmware_text if status else "unknown",
         "rate": config.rate_hz,
         "filter": "on" if config.filter_on else "off",
         "tilt": config.tilt_mode.label,

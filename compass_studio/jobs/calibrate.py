@@ -219,7 +219,7 @@ async def _calibrate_live(
                     report=report,
                     source=f"{unit.name} ({unit.address}) on the {spec.description}",
                     serial=status.serial,
-                    firmware=".".join(str(v) for v in status.firmware_version),
+                    firmware=status.firmware_text,
                     samples=n_samples,
                     write_asked=options.write,
                     kept_mag_ut=kept,

@@ -308,7 +308,7 @@ async def _calibrate_unit(
             report=report,
             source=f"{found.name} ({found.address}) on the {link.spec.description}",
             serial=status.serial,
-            firmware=".".join(str(v) for v in status.firmware_version),
+            firmware=status.firmware_text,
             samples=samples,
             write_asked=options.write,
         )

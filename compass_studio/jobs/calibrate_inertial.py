@@ -300,7 +300,7 @@ async def _from_stream(
                 accel=accel,
                 gyro=gyro,
                 serial=status.serial,
-                firmware=".".join(str(v) for v in status.firmware_version),
+                firmware=status.firmware_text,
                 write_asked=options.write,
             )
             if options.write and summary.accepted:

@@ -569,7 +569,7 @@ def _inspect_capture(
         site=site,
         unit_flags=spans,
         serial=status.serial,
-        firmware=".".join(str(v) for v in status.firmware_version),
+        firmware=status.firmware_text,
         address=unit.address,
         unit_name=unit.name,
     )

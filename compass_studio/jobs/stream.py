@@ -498,7 +498,7 @@ def _metadata(
     options: StreamOptions,
     started: dt.datetime,
 ) -> dict[str, object]:
-    firmware = ".".join(str(v) for v in status.firmware_version)
+    firmware = status.firmware_text
     return {
         "source": f"compass-studio stream, {link.spec.description}",
         "unit": name,

@@ -107,7 +107,7 @@ async def _write(options: WriteSavedOptions, cal: calfile.CalibrationFile) -> Wr
                 calibration=cal,
                 source=str(options.path),
                 serial=status.serial,
-                firmware=".".join(str(v) for v in status.firmware_version),
+                firmware=status.firmware_text,
             )
             if cal.serial is not None and cal.serial != status.serial:
                 return replace(
