@@ -276,7 +276,8 @@ def test_an_inspection_whose_link_never_comes_back_prints_what_arrived_and_exits
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 1, stderr
-    lines = stderr.splitlines()
+    # one error line; a status read the link's loss cut off may log its warning before it
+    lines = [line for line in stderr.splitlines() if not line.startswith("WARNING ")]
     assert len(lines) == 1, stderr
     assert "did not come back" in lines[0] or "had not come back" in lines[0], lines[0]
     summary = json.loads(stdout.strip().splitlines()[-1])
