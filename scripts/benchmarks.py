@@ -734,17 +734,25 @@ def bench_predictor() -> list[Row]:
     return rows
 
 
-#: seed offsets of the held-out validation tables (the README's table is offset 0)
-_HELD_OUT_OFFSETS = range(1000, 30001, 1000)
+#: seed offsets of the held-out validation tables (the README's table is offset 0): 230 tables,
+#: so the pooled coverage is known to +-0.2 % (one 52-fit table's binomial SE is 3 %)
+_HELD_OUT_OFFSETS = range(1000, 230001, 1000)
 
 
 def bench_predictor_held_out() -> list[Row]:
-    """`bench_predictor`'s 73 runs again on held-out seeds (30 tables: other boards, motions
-    and noise, none used to design the predictor), pooled by kind of run."""
+    """`bench_predictor`'s 73 runs again on held-out seeds (230 tables: other boards, motions
+    and noise, none used to design the predictor), pooled by kind of run; the tables are
+    computed in one process per core (about 5 s of CPU each)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
     pooled: dict[str, list[tuple[str, float, float]]] = {}
-    for offset in _HELD_OUT_OFFSETS:
-        for key, runs in _predictor_table(offset).items():
-            pooled.setdefault(key, []).extend(runs)
+    workers = max(os.cpu_count() or 1, 1)
+    # spawn: the live calibrator's worker threads must not be forked
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        for table in pool.map(_predictor_table, _HELD_OUT_OFFSETS):
+            for key, runs in table.items():
+                pooled.setdefault(key, []).extend(runs)
     command = "bash scripts/bench.sh --only predictor-held-out"
     rows: list[Row] = []
     covered = tight = accepted_n = total = 0
@@ -764,13 +772,14 @@ def bench_predictor_held_out() -> list[Row]:
                     command,
                 )
             )
+    se_pct = 100 * math.sqrt(0.95 * 0.05 / max(accepted_n, 1))
     rows.append(
         Row(
             f"predictor held out, all {total} runs ({len(_HELD_OUT_OFFSETS)} tables of "
             f"{len(_validation_runs())}, seeds + {_HELD_OUT_OFFSETS[0]}..{_HELD_OUT_OFFSETS[-1]})",
             f"{accepted_n} accepted; true <= predicted {covered} "
-            f"({100 * covered / max(accepted_n, 1):.1f} %); predicted <= 3 x true + 0.1 deg "
-            f"{tight} ({100 * tight / max(accepted_n, 1):.1f} %)",
+            f"({100 * covered / max(accepted_n, 1):.2f} %, binomial SE at 95 %: {se_pct:.2f}); "
+            f"predicted <= 3 x true + 0.1 deg {tight} ({100 * tight / max(accepted_n, 1):.1f} %)",
             ">= 95 %; all",
             command,
         )
@@ -784,46 +793,52 @@ _VERDICTS = ("good", "acceptable", "poor", "refused")
 _DRAW_CASES = ((45.0, 0.35, 101), (45.0, 1.0, 101), (10.0, 0.35, 217), (20.0, 0.6, 209))
 
 
-def bench_predictor_draws(draws: int = 1000) -> list[Row]:
+def bench_predictor_draws(draws: int = 5000) -> list[Row]:
     """The predictor's own calibration, precise where `bench_predictor` (one draw per run) is
     not: one emulated motion per case, `draws` fresh noise draws (Gaussian, quantised to the
     0.1 uT count), all-sample 10-parameter fits. Coverage (true <= predicted 95 % worst case),
     tightness, and the fit's noise bias: the largest |mean heading error| over the poses, against
-    the largest spread (std) over the draws."""
+    the largest spread (std) over the draws. One process per core, a case each."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    workers = max(os.cpu_count() or 1, 1)
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        return list(pool.map(_predictor_draw_case, _DRAW_CASES, [draws] * len(_DRAW_CASES)))
+
+
+def _predictor_draw_case(case: tuple[float, float, int], draws: int) -> Row:
     from compass_studio.calibration import fit_scatter, scatter_of
     from compass_studio.calibration.heading_error import device_fields, heading_errors_deg, predict
 
+    duration_s, noise_ut, seed = case
     site = expected_field(61.4978, 23.7610)
-    rows: list[Row] = []
-    for duration_s, noise_ut, seed in _DRAW_CASES:
-        rec = simulate("figure-eight", rate_hz=50, duration_s=duration_s, seed=seed, noise_ut=0.0)
-        board = rec.truth.board
-        raw_pose = (
-            device_fields(site.intensity_ut, site.inclination_deg) @ board.soft_iron.T
-            + board.hard_iron_ut
-        )
-        rng = np.random.default_rng(seed)
-        errors, predicted = [], []
-        for _ in range(draws):
-            noisy = rec.mag_ut + noise_ut * rng.standard_normal(rec.mag_ut.shape)
-            fit = fit_scatter(scatter_of(np.round(noisy / MAG_UT_PER_COUNT) * MAG_UT_PER_COUNT), 10)
-            errors.append(heading_errors_deg(fit.apply(raw_pose)))
-            predicted.append(predict(fit, site.inclination_deg).worst_deg)
-        e, p = np.array(errors), np.array(predicted)
-        true = np.max(np.abs(e), axis=1)
-        rows.append(
-            Row(
-                f"predictor, one {duration_s:g} s figure-eight (seed {seed}) at {noise_ut:g} uT, "
-                f"{draws} noise draws",
-                f"true <= predicted {100 * np.mean(true <= p):.1f} %; predicted <= 3 x true + "
-                f"0.1 deg {100 * np.mean(p <= 3 * true + 0.1):.1f} %; median true / predicted "
-                f"{np.median(true):.3f} / {np.median(p):.3f} deg; noise bias "
-                f"{np.max(np.abs(e.mean(axis=0))):.3f} deg (spread {np.max(e.std(axis=0)):.3f})",
-                ">= 95 %; all",
-                "bash scripts/bench.sh --only predictor-draws",
-            )
-        )
-    return rows
+    rec = simulate("figure-eight", rate_hz=50, duration_s=duration_s, seed=seed, noise_ut=0.0)
+    board = rec.truth.board
+    raw_pose = (
+        device_fields(site.intensity_ut, site.inclination_deg) @ board.soft_iron.T
+        + board.hard_iron_ut
+    )
+    rng = np.random.default_rng(seed)
+    errors, predicted = [], []
+    for _ in range(draws):
+        noisy = rec.mag_ut + noise_ut * rng.standard_normal(rec.mag_ut.shape)
+        fit = fit_scatter(scatter_of(np.round(noisy / MAG_UT_PER_COUNT) * MAG_UT_PER_COUNT), 10)
+        errors.append(heading_errors_deg(fit.apply(raw_pose)))
+        predicted.append(predict(fit, site.inclination_deg).worst_deg)
+    e, p = np.array(errors), np.array(predicted)
+    true = np.max(np.abs(e), axis=1)
+    se_pct = 100 * math.sqrt(0.95 * 0.05 / draws)
+    return Row(
+        f"predictor, one {duration_s:g} s figure-eight (seed {seed}) at {noise_ut:g} uT, "
+        f"{draws} noise draws",
+        f"true <= predicted {100 * np.mean(true <= p):.1f} % (SE {se_pct:.1f}); predicted <= 3 x "
+        f"true + 0.1 deg {100 * np.mean(p <= 3 * true + 0.1):.1f} %; median true / predicted "
+        f"{np.median(true):.3f} / {np.median(p):.3f} deg; noise bias "
+        f"{np.max(np.abs(e.mean(axis=0))):.3f} deg (spread {np.max(e.std(axis=0)):.3f})",
+        ">= 95 %; all",
+        "bash scripts/bench.sh --only predictor-draws",
+    )
 
 
 def bench_inertial(tmp: Path, seeds: range) -> list[Row]:

@@ -147,7 +147,7 @@ def _compute(
     return cal_a, cal_g, ""
 
 
-def _summaries(result: ImuResult) -> list[InertialSummary]:
+def _summaries(result: ImuResult, written: frozenset[str]) -> list[InertialSummary]:
     from compass_studio.jobs.calibrate_inertial import InertialSummary
 
     common: dict[str, Any] = {
@@ -157,23 +157,38 @@ def _summaries(result: ImuResult) -> list[InertialSummary]:
         "serial": result.serial,
         "firmware": result.firmware,
     }
-    out = [InertialSummary(sensor="accel", accel=result.accel, **common)]
+    out = [
+        InertialSummary(sensor="accel", accel=result.accel, written="accel" in written, **common)
+    ]
     if result.gyro is not None:
-        out.append(InertialSummary(sensor="gyro", gyro=result.gyro, **common))
+        out.append(
+            InertialSummary(sensor="gyro", gyro=result.gyro, written="gyro" in written, **common)
+        )
     return out
 
 
-def _save(result: ImuResult, path: Path) -> list[InertialSummary]:
-    """Each sensor's file and record, as `calibrate --sensor accel|gyro --out` (worker)."""
+def _save(result: ImuResult, path: Path, written: frozenset[str]) -> list[InertialSummary]:
+    """Each sensor's file and record, as `calibrate --sensor accel|gyro --out` (worker); the
+    records of the sensors in `written` (confirmed on the unit already) say so."""
     from compass_studio.jobs.calibrate_inertial import InertialOptions, save_summary
 
     accel_path, gyro_path = save_paths(path)
     saved = []
-    for summary in _summaries(result):
+    for summary in _summaries(result, written):
         out = accel_path if summary.sensor == "accel" else gyro_path
         options = InertialOptions(sensor=summary.sensor, out=out, location=result.site)
         saved.append(save_summary(options, summary))
     return saved
+
+
+def _mark_written(record_ids: list[int]) -> None:
+    """The saved records of a result the unit has since confirmed (worker; the default store,
+    where `_save` puts them)."""
+    from compass_studio.files.records import RecordStore
+
+    with RecordStore(None) as store:
+        for record_id in record_ids:
+            store.mark_written(record_id)
 
 
 class ImuCalibration(QObject):
@@ -200,19 +215,28 @@ class ImuCalibration(QObject):
         self._context = context
         self._computing: asyncio.Future[Any] | None = None
         self._auto_done = False  # the six-face result was computed once on its own
+        #: of the current result: the sensors the unit confirmed, the records saved (sensor: id)
+        self._written: set[str] = set()
+        self._record_ids: dict[str, int] = {}
 
     # ------------------------------------------------------------------ procedure
 
     def start(self) -> None:
         """Begin the procedure (again): what was fed and computed before is forgotten."""
         self.procedure.start()
-        self.result, self._auto_done = None, False
+        self._set_result(None)
+        self._auto_done = False
         self.sig_changed.emit()
 
     def stop(self) -> None:
         self.procedure.stop()
-        self.result, self._auto_done = None, False
+        self._set_result(None)
+        self._auto_done = False
         self.sig_changed.emit()
+
+    def _set_result(self, result: ImuResult | None) -> None:
+        self.result = result
+        self._written, self._record_ids = set(), {}
 
     def feed_from(self, feed: RawFeed, fed: int) -> None:
         """The `fed` rows `feed` just took in (its kept window holds them); computes on its own
@@ -253,11 +277,12 @@ class ImuCalibration(QObject):
                 self.sig_message.emit("error", f"IMU calibration failed: {f.exception()}")
                 return
             cal_a, cal_g, problem = f.result()
-            self.result = ImuResult(
+            result = ImuResult(
                 cal_a, cal_g, problem, view.samples, view.duration_s, gravity, source, serial,
                 firmware, site,
             )  # fmt: skip
-            self.sig_result.emit(self.result)
+            self._set_result(result)
+            self.sig_result.emit(result)
 
         fut.add_done_callback(done)
         return fut
@@ -276,11 +301,15 @@ class ImuCalibration(QObject):
             return None
         loop = asyncio.get_running_loop()
         try:
-            saved: list[InertialSummary] = await loop.run_in_executor(None, _save, result, path)
+            saved: list[InertialSummary] = await loop.run_in_executor(
+                None, _save, result, path, frozenset(self._written)
+            )
         except Exception as exc:
             log.exception("saving the IMU calibration failed")
             self.sig_message.emit("error", f"IMU calibration not saved: {exc}")
             return None
+        if self.result is result:
+            self._record_ids.update({s.sensor: s.record_id for s in saved if s.record_id})
         failures = [f for s in saved for f in s.failures]
         done = [
             f"{s.sensor} to {s.exported}" + (f" (record #{s.record_id})" if s.record_id else "")
@@ -316,9 +345,31 @@ class ImuCalibration(QObject):
             return False
         ok = bool(getattr(answer, "ok", True))
         text = _answer_text(answer) if answer is not None else "written"
+        if self.result is result:
+            text += await self._record_written(answer)
         self.sig_written.emit(ok, text)
         self.sig_message.emit(
             "info" if ok else "error",
             f"IMU calibration {'written' if ok else 'not written'}: {text}",
         )
         return ok
+
+    async def _record_written(self, answer: Any) -> str:
+        """Note the sensors the unit confirmed, and mark their saved records written; what to
+        add to the answer's text if the records could not be marked."""
+        reports = getattr(answer, "reports", None)
+        if reports is None:  # one answer for the whole result
+            sensors = {"accel", "gyro"} if bool(getattr(answer, "ok", True)) else set()
+        else:
+            sensors = {sensor for sensor, r in reports if bool(getattr(r, "ok", True))}
+        self._written |= sensors
+        ids = [self._record_ids[s] for s in sorted(sensors) if s in self._record_ids]
+        if not ids:
+            return ""
+        from compass_studio.files.records import RecordStoreError
+
+        try:
+            await asyncio.get_running_loop().run_in_executor(None, _mark_written, ids)
+        except RecordStoreError as exc:
+            return f"; the saved records could not be marked written: {exc}"
+        return ""

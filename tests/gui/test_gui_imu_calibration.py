@@ -146,7 +146,7 @@ async def test_six_face_replay_guides_computes_saves_and_writes_only_to_a_unit(
         await close_window(window)
 
 
-async def test_live_six_face_stream_at_200_hz(qtbot: QtBot) -> None:
+async def test_live_six_face_stream_at_200_hz(qtbot: QtBot, tmp_path: Path) -> None:
     window: MainWindow = open_window(
         GuiOptions(sim=True, scenario="six-face", auto_connect=True), size_px=(1366, 740)
     )
@@ -173,6 +173,10 @@ async def test_live_six_face_stream_at_200_hz(qtbot: QtBot) -> None:
         hint = panel.minimumSizeHint()
         assert hint.width() < body.width() and hint.height() < body.height()
 
+        # saved before the write: each sensor's record not written yet
+        saved = await window.save_imu_calibration(tmp_path / "imu.json")
+        assert saved is not None and all(not s.failures and not s.written for s in saved)
+
         # Write to unit: the unit's write-back (write, read back, compare, commit), the
         # accelerometer's then the gyroscope's, each keeping the other part
         await wait_until(lambda: panel.write_button.isEnabled(), 10, "Write to unit enabled")
@@ -188,5 +192,13 @@ async def test_live_six_face_stream_at_200_hz(qtbot: QtBot) -> None:
         np.testing.assert_allclose(stored.gyro_bias_radps, result.gyro.bias_radps, atol=1e-6)
         status = await c.session.read_status()
         assert not status.flags & StatusFlags.CALIBRATION_UNCOMMITTED
+        # the records saved before now say written, and so do those saved after
+        with RecordStore(None) as store:
+            assert sorted((r.sensor, r.written) for r in store.list()) == [
+                ("accel", True),
+                ("gyro", True),
+            ]
+        again = await window.save_imu_calibration(tmp_path / "imu-again.json")
+        assert again is not None and all(s.written for s in again)
     finally:
         await close_window(window)
