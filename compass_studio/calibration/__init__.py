@@ -31,7 +31,7 @@ from compass_studio.calibration.model import (
     Reason,
     Verdict,
 )
-from compass_studio.calibration.quality import DEFAULT_GATES, Gates, Limit, assess
+from compass_studio.calibration.quality import DEFAULT_GATES, Gates, Limit, assess, grade
 from compass_studio.calibration.sample_selector import SampleSelector, SampleSet
 from compass_studio.calibration.scatter import (
     Scatter,
@@ -102,6 +102,7 @@ __all__ = [
     "fit_ellipsoid",
     "fit_hard_iron",
     "fit_scatter",
+    "grade",
     "inspect_interference",
     "scatter_of",
     "true_heading_error_deg",

@@ -69,6 +69,16 @@ class Limit:
     acceptable_exit: float
 
 
+def grade(value: float | None, limit: Limit) -> str:
+    """A figure shown against its limit (no hysteresis: a figure, not a verdict): good,
+    acceptable, poor, or "" when there is no figure."""
+    if value is None or not math.isfinite(value):
+        return ""
+    if value <= limit.good_enter:
+        return "good"
+    return "acceptable" if value <= limit.acceptable_enter else "poor"
+
+
 @dataclass(frozen=True)
 class Gates:
     """Every threshold the verdict uses. Defaults: the tuned values (module docstring)."""

@@ -34,9 +34,9 @@ from compass_studio.calibration import (
     DEFAULT_GATES,
     FitModel,
     Gates,
-    Limit,
     LiveSnapshot,
     QualityReport,
+    grade,
 )
 from compass_studio.device.writeback import WriteBackReport
 from compass_studio.gui import theme
@@ -69,16 +69,6 @@ class FigureRow:
     value: str
     gate: str
     grade: str  # "good", "acceptable", "poor", "refused" or "" (not graded)
-
-
-def grade(value: float | None, limit: Limit) -> str:
-    if value is None or not math.isfinite(value):
-        return ""
-    if value <= limit.good_enter:
-        return "good"
-    if value <= limit.acceptable_enter:
-        return "acceptable"
-    return "poor"
 
 
 def _f(value: float | None, spec: str = ".2f") -> str:

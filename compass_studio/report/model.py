@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from compass_studio.calibration.quality import DEFAULT_GATES, Gates, Limit
+from compass_studio.calibration.quality import DEFAULT_GATES, Gates, grade
 from compass_studio.files.calfile import CalibrationFile
 
 if TYPE_CHECKING:  # the type only: the inspection module imports scipy
@@ -148,14 +148,6 @@ class FigureRow:
     grade: str
 
 
-def _grade(value: float | None, limit: Limit) -> str:
-    if value is None or not math.isfinite(value):
-        return ""
-    if value <= limit.good_enter:
-        return "good"
-    return "acceptable" if value <= limit.acceptable_enter else "poor"
-
-
 def _q(cal: CalibrationFile, key: str) -> float | None:
     v = cal.quality.get(key)
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -172,7 +164,7 @@ def calibration_rows(cal: CalibrationFile, gates: Gates = DEFAULT_GATES) -> list
             "deg",
             f"good <= {gates.heading_error_deg.good_enter:g}, "
             f"acceptable <= {gates.heading_error_deg.acceptable_enter:g}",
-            _grade(_q(cal, "predicted_heading_error_deg"), gates.heading_error_deg),
+            grade(_q(cal, "predicted_heading_error_deg"), gates.heading_error_deg),
         ),
         FigureRow(
             "predicted heading error (95 %, RMS)",
@@ -202,7 +194,7 @@ def calibration_rows(cal: CalibrationFile, gates: Gates = DEFAULT_GATES) -> list
     ):
         value = _q(cal, key)
         gate = f"good <= {limit.good_enter:g}, acceptable <= {limit.acceptable_enter:g}"
-        rows.append(FigureRow(name, value, unit, gate, _grade(value, limit)))
+        rows.append(FigureRow(name, value, unit, gate, grade(value, limit)))
     field_ut = cal.field_ut
     expected = _q(cal, "expected_field_ut")
     field_ok = gates.field_min_ut <= field_ut <= gates.field_max_ut
@@ -222,7 +214,7 @@ def calibration_rows(cal: CalibrationFile, gates: Gates = DEFAULT_GATES) -> list
                 "deg",
                 f"within {gates.dip_deviation_deg.good_enter:g} of the model's "
                 f"{inclination:.1f} (refused beyond {gates.refuse_dip_deviation_deg:g})",
-                _grade(None if dip is None else abs(dip - inclination), gates.dip_deviation_deg),
+                grade(None if dip is None else abs(dip - inclination), gates.dip_deviation_deg),
             )
         )
     else:
@@ -233,7 +225,7 @@ def calibration_rows(cal: CalibrationFile, gates: Gates = DEFAULT_GATES) -> list
                 "deg",
                 f"good <= {gates.dip_spread_deg.good_enter:g}, acceptable <= "
                 f"{gates.dip_spread_deg.acceptable_enter:g}",
-                _grade(_q(cal, "dip_std_deg"), gates.dip_spread_deg),
+                grade(_q(cal, "dip_std_deg"), gates.dip_spread_deg),
             )
         )
     saturated = _q(cal, "saturated_fraction")
