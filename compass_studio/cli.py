@@ -202,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="GUI with --sim: the board's hard iron changes by UT uT at S s",
     )
+    gui.add_argument(
+        "--accel-errors",
+        action="store_true",
+        help="GUI with --sim: the board's accelerometer has a seeded bias, scale and cross-axis "
+        "error (for the IMU calibration tab)",
+    )
     gui.add_argument("--link-interval-ms", type=float, default=None, metavar="MS")
     gui.add_argument(
         "--units",
@@ -1187,12 +1193,15 @@ def cmd_gui(args: argparse.Namespace) -> int:
     units = getattr(args, "gui_units", None)
     if units is not None and not args.sim:
         raise BadInput("--units needs --sim (the emulated units of a batch)")
+    if args.accel_errors and not args.sim:
+        raise BadInput("--accel-errors needs --sim")
     options = GuiOptions(
         sim=bool(args.sim),
         hci=args.hci,
         scenario=args.scenario,
         seed=args.seed,
         hard_iron_step=hard_iron_step,
+        accel_errors=bool(args.accel_errors),
         link_interval_ms=args.link_interval_ms,
         location=args.location,
         auto_connect=bool(args.auto_connect),

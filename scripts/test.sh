@@ -19,4 +19,6 @@ trap 'declare -F pg_stop >/dev/null && pg_stop' EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
 source scripts/postgres.sh
-echo "== pytest"; python -m pytest "$@"
+# two worker processes (COMPASS_TEST_WORKERS; 0: one process): the long tests wait on
+# real-time streams, not on the CPU, so two of them overlap (16 min -> 9 min with a busy core)
+echo "== pytest"; python -m pytest -n "${COMPASS_TEST_WORKERS:-2}" "$@"

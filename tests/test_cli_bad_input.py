@@ -138,6 +138,7 @@ ARGUMENT_ERRORS = {
     "--hci no port": (["scan", "--hci", "tcp-client:127.0.0.1"], 2, "HOST:PORT"),
     "--scenario unknown": (["scan", "--sim", "--scenario", "moonwalk"], 2, "unknown motion"),
     "--scenario without --sim": (["scan", "--scenario", "figure-eight"], 2, "needs --sim"),
+    "studio --accel-errors without --sim": (["--accel-errors"], 2, "--accel-errors needs --sim"),
     "--serial": (["records", "--serial", "twelve"], 2, "not a serial number"),
     "--location": (["calibrate", "--input", "x.csv", "--location", "north"], 2, "LAT,LON"),
 }

@@ -40,6 +40,7 @@ class GuiOptions:
     sim_process: bool = True  # the emulated unit in a second process (False: in-process)
     sim_nvm_dir: Path | None = None  # the emulated unit's NVM; None: default_sim_nvm_dir()
     hard_iron_step: tuple[float, float] | None = None  # (UT, S): the emulated board's change
+    accel_errors: bool = False  # the emulated board's accelerometer errors (seeded)
     units: int = 1  # emulated units (a tray, for the batch): serials 0x0A11 on
 
     @classmethod
@@ -64,6 +65,7 @@ class GuiOptions:
             sim_process=bool(get("sim_process", True)),
             sim_nvm_dir=Path(nvm_dir) if nvm_dir else None,
             hard_iron_step=(float(step[0]), float(step[1])) if step else None,
+            accel_errors=bool(get("accel_errors", False)),
             units=int(get("units", 1) or 1),
         )
 
@@ -79,6 +81,7 @@ class GuiOptions:
             sim_process=self.sim and self.sim_process,
             nvm_dir=(self.sim_nvm_dir or default_sim_nvm_dir()) if self.sim else None,
             hard_iron_step=self.hard_iron_step if self.sim else None,
+            accel_errors=self.accel_errors and self.sim,
             units=self.units if self.sim else 1,
         )
 

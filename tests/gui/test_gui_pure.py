@@ -109,6 +109,11 @@ def test_options_from_cli_namespace() -> None:
     assert GuiOptions(sim=True, sim_process=False).link_spec().sim_process is False
     assert GuiOptions.from_any(None).link_spec().sim is False
     assert GuiOptions(hci="tcp-client:127.0.0.1:1").link_spec().scenario is None
+    # the emulated board's accelerometer errors, for the IMU tab (`compass-studio --sim
+    # --accel-errors`), reach the emulated unit's link, and only it
+    ns = argparse.Namespace(sim=True, accel_errors=True)
+    assert GuiOptions.from_any(ns).link_spec().accel_errors is True
+    assert GuiOptions(sim=False, accel_errors=True).link_spec().accel_errors is False
 
 
 def test_lost_counts_are_red_only_when_nonzero() -> None:
