@@ -81,6 +81,7 @@ def save_studio(window: MainWindow, settings: QSettings | None = None) -> None:
     s.setValue("stream/tilt", controls.tilt_combo.currentIndex())
     s.setValue("stream/accel", controls.accel_combo.currentIndex())
     s.setValue("stream/mode", controls.mode_combo.currentIndex())
+    s.setValue("stream/refresh", controls.refresh_combo.currentIndex())
     s.setValue("north", window.north_control.choice().value)
     s.setValue("site", window.site_panel.edit.text().strip())
     s.setValue("window/geometry", window.saveGeometry())
@@ -108,6 +109,7 @@ def restore_studio(window: MainWindow, settings: QSettings | None = None) -> Non
         ("stream/tilt", controls.tilt_combo),
         ("stream/accel", controls.accel_combo),
         ("stream/mode", controls.mode_combo),
+        ("stream/refresh", controls.refresh_combo),
     ):
         index = _int(s.value(key))
         if index is not None and 0 <= index < combo.count():

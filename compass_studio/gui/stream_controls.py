@@ -1,6 +1,7 @@
 """The stream controls: rate (1-200 Hz, typed), low-pass filter on roll/pitch, accelerometer data
 (off, m/s^2, degrees), tilt source (fused by default, gyro-aided, accelerometer), mode (heading
-only or heading + raw axes), start/stop.
+only or heading + raw axes), the unit's buffer refresh while the stream is off
+(`compass_refresh`, written at each start as `stream --refresh` does), start/stop.
 
 Owns `StreamControls` and `parse_rate()` (pure). GUI thread. A valid request leaves as
 `sig_start_requested(StreamConfig)`; bad input (a rate out of range or not a number) is shown at
@@ -24,7 +25,7 @@ from PySide6.QtWidgets import (
 )
 
 from compass_studio.device.session import StreamConfig
-from protocol import RATE_MAX_HZ, RATE_MIN_HZ, AccelMode
+from protocol import RATE_MAX_HZ, RATE_MIN_HZ, REFRESH_DEFAULT_HZ, REFRESH_MAX_HZ, AccelMode
 from protocol.control import TiltMode, default_tilt
 
 ACCEL_CHOICES = (
@@ -38,6 +39,16 @@ TILT_CHOICES = (
     ("fused (gyro + accel + mag)", TiltMode.FUSED),
     ("gyro-aided", TiltMode.GYRO),
     ("accelerometer (thesis)", TiltMode.ACCEL),
+)
+
+#: compass_refresh while the stream is off: the first leaves the unit's own setting (the
+#: session writes nothing); 0 saves the unit's power, a faster refresh keeps its buffer
+#: ready for the next stream's calibration
+REFRESH_CHOICES: tuple[tuple[str, int | None], ...] = (
+    ("the unit's setting", None),
+    ("off", 0),
+    *((f"{hz} Hz" + (" (default)" if hz == REFRESH_DEFAULT_HZ else ""), hz) for hz in (1, 2, 5)),
+    (f"{REFRESH_MAX_HZ} Hz", REFRESH_MAX_HZ),
 )
 
 
@@ -90,6 +101,13 @@ class StreamControls(QGroupBox):
         for text, _ in MODE_CHOICES:
             self.mode_combo.addItem(text)
         self.mode_combo.setToolTip("Calibration and the raw/ellipsoid views need the raw axes")
+        self.refresh_combo = QComboBox()
+        for text, _ in REFRESH_CHOICES:
+            self.refresh_combo.addItem(text)
+        self.refresh_combo.setToolTip(
+            "How often the unit refreshes its calibration buffer while the stream is off and it "
+            "moves (compass_refresh); written to the unit when the stream starts"
+        )
         self.start_button = QPushButton("Start")
         self.stop_button = QPushButton("Stop")
         self.rate_edit.textChanged.connect(self._on_rate_edited)
@@ -106,6 +124,7 @@ class StreamControls(QGroupBox):
         form.addRow("Tilt:", self.tilt_combo)
         form.addRow("Accel data:", self.accel_combo)
         form.addRow("Mode:", self.mode_combo)
+        form.addRow("Idle refresh:", self.refresh_combo)
         buttons = QHBoxLayout()
         buttons.addWidget(self.start_button)
         buttons.addWidget(self.stop_button)
@@ -136,6 +155,7 @@ class StreamControls(QGroupBox):
             accel=ACCEL_CHOICES[self.accel_combo.currentIndex()][1],
             raw=MODE_CHOICES[self.mode_combo.currentIndex()][1],
             tilt=TILT_CHOICES[self.tilt_combo.currentIndex()][1],
+            refresh_hz=REFRESH_CHOICES[self.refresh_combo.currentIndex()][1],
         )
 
     def set_request(self, rate_hz: int, *, raw: bool) -> None:

@@ -34,6 +34,7 @@ async def test_settings_round_trip_in_a_private_file(qtbot: QtBot, tmp_path: Pat
         controls.tilt_combo.setCurrentIndex(1)  # gyro-aided, not the default
         controls.accel_combo.setCurrentIndex(1)
         controls.mode_combo.setCurrentIndex(0)
+        controls.refresh_combo.setCurrentIndex(2)  # 1 Hz, not the unit's setting
         first.north_control.set_choice(North.TRUE)
         first.site_panel.edit.setText("-33.9000, 18.4000")
         first.plot_toolbar.set_window_s(120.0)
@@ -55,6 +56,7 @@ async def test_settings_round_trip_in_a_private_file(qtbot: QtBot, tmp_path: Pat
         assert controls.rate_edit.text() == "25"
         assert not controls.filter_box.isChecked() and controls.tilt_combo.currentIndex() == 1
         assert controls.accel_combo.currentIndex() == 1 and controls.mode_combo.currentIndex() == 0
+        assert controls.refresh_combo.currentIndex() == 2
         assert second.north_control.choice() is North.TRUE
         assert second.controller.site == (-33.9, 18.4)  # applied, not only typed
         assert second.heading_plot.north.is_true

@@ -20,6 +20,7 @@ from compass_studio.files.records import RecordStore
 from compass_studio.gui.controller import Busy
 from compass_studio.gui.main_window import TAB_ELLIPSOID, TAB_INTERFERENCE, TAB_RAW, MainWindow
 from compass_studio.gui.options import GuiOptions
+from compass_studio.gui.stream_controls import REFRESH_CHOICES
 from protocol import StatusFlags
 
 from .conftest import close_window, open_window, wait_until
@@ -68,11 +69,17 @@ async def test_scan_connect_stream_calibrate_write(
 
         controls.rate_edit.setText("50")
         assert not controls.rate_error.isVisibleTo(window)
+        # the buffer refresh while the stream is off: written to the unit at the start
+        refresh_index = [hz for _text, hz in REFRESH_CHOICES].index(2)
+        controls.refresh_combo.setCurrentIndex(refresh_index)
+        assert controls.config().refresh_hz == 2
         coverage_before = window.coverage_map.counts
         controls.start_button.click()
         t_start = time.perf_counter()
         await wait_until(lambda: c.streaming, 5, "streaming")
         assert controls.start_button.text() == "Apply (restart)"
+        assert c.session is not None
+        assert (await c.session.compass.read_refresh()).rate_hz == 2
 
         first_fit_s = await wait_until(lambda: c.calibrator.snapshot is not None, 10, "first fit")
         await wait_until(lambda: window.heading_plot.points_drawn > 50, 10, "headings drawn")
