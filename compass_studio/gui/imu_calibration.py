@@ -12,7 +12,8 @@ back as signals on the GUI thread.
 Write to unit: the controller connects `device.writeback.write_inertial_calibration` (one sensor
 at a time, wrapped by `per_sensor_writer`: the accelerometer, then the gyroscope) as `writer`;
 tests may connect another. Without a writer `write()` refuses with a message and the panel
-shows its button disabled.
+shows its button disabled. The records say whether the unit holds them: a Save after a confirmed
+write stores the sensor's record written, a confirmed write marks the records saved before it.
 """
 
 from __future__ import annotations
