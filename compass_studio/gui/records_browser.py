@@ -54,6 +54,7 @@ LIST_COLUMNS: tuple[tuple[str, Callable[[CalibrationRecord], str]], ...] = (
     ("#", lambda r: str(r.id)),
     ("time (UTC)", lambda r: r.created.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S")),
     ("serial", lambda r: "?" if r.serial is None else f"0x{r.serial:08X}"),
+    ("sensor", lambda r: _sensor(r)),
     ("verdict", lambda r: r.verdict),
     ("model", lambda r: f"{r.model}-param" if r.model else "none"),
     ("fit error", lambda r: _num(r.fit_error_pct, "%")),
@@ -91,8 +92,17 @@ COMPARISON_ROWS: tuple[tuple[str, Callable[[CalibrationRecord], str]], ...] = (
     ("dip", lambda r: _num(r.dip_deg, "°")),
     ("heading RMS", lambda r: _num(r.predicted_heading_rms_deg, "°")),
     ("samples", lambda r: str(r.sample_count)),
+    ("accelerometer / gyroscope figures", lambda r: r.inertial or "—"),
     ("reasons", lambda r: r.reasons or "—"),
 )
+
+#: what the sensor names of the records mean, in words
+_SENSOR_WORDS = {"mag": "magnetometer", "accel": "accelerometer", "gyro": "gyroscope"}
+
+
+def _sensor(record: CalibrationRecord) -> str:
+    """The record's sensor: mag (also every record from before the sensors), accel or gyro."""
+    return record.sensor or "mag"
 
 
 def parse_serial(text: str) -> int | None:
@@ -123,7 +133,14 @@ def comparison_rows(
 
 def record_calibration_file(record: CalibrationRecord) -> calfile.CalibrationFile:
     """The record as a calibration file (what `calibrate --out` writes); CalFileError when
-    the record holds no fit (a refused calibration)."""
+    the record holds no fit (a refused calibration) or is an accelerometer's or gyroscope's."""
+    sensor = _sensor(record)
+    if sensor != "mag":
+        raise calfile.CalFileError(
+            f"record #{record.id} is the {_SENSOR_WORDS.get(sensor, sensor)}'s calibration: this "
+            "browser exports and writes magnetometer calibrations (the IMU calibration tab and "
+            f"`compass-studio calibrate --sensor {sensor} --write` write the {sensor}'s)"
+        )
     if record.model not in tuple(FitModel) or record.field_ut is None:
         raise calfile.CalFileError(
             f"record #{record.id} holds no calibration to use (verdict {record.verdict})"

@@ -3,6 +3,7 @@ stored calibration written back to the emulated unit (write, read back, compare,
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from pathlib import Path
 
@@ -14,7 +15,12 @@ from compass_studio.files import calfile
 from compass_studio.files.records import CalibrationRecord, RecordStore
 from compass_studio.gui.main_window import MainWindow
 from compass_studio.gui.options import GuiOptions
-from compass_studio.gui.records_browser import comparison_rows, parse_serial
+from compass_studio.gui.records_browser import (
+    LIST_COLUMNS,
+    comparison_rows,
+    parse_serial,
+    record_calibration_file,
+)
 from protocol import CalibrationState
 
 from .conftest import close_window, open_window, wait_until
@@ -55,6 +61,22 @@ def test_parse_serial_and_comparison() -> None:
     assert rows["hard iron V (µT)"][2] and "12.00" in rows["hard iron V (µT)"][0]
     assert not rows["field B"][2]
     assert all(not d for _, _, _, d in comparison_rows(a, None))
+
+
+def test_an_accelerometer_record_is_labelled_and_not_written_as_a_magnetic_one() -> None:
+    """A record of the IMU tab (or `calibrate --sensor accel`) says its sensor in the list, and
+    Write refuses it in words instead of writing its identity soft iron to the magnetometer."""
+    mag = _record(12.0)
+    accel = dataclasses.replace(
+        mag, id=7, model=7, field_ut=None, sensor="accel", inertial='{"verdict":"good"}'
+    )
+    sensor_of = dict(LIST_COLUMNS)["sensor"]
+    assert (sensor_of(mag), sensor_of(accel)) == ("mag", "accel")
+    rows = {label: (ta, tb) for label, ta, tb, _ in comparison_rows(mag, accel)}
+    assert rows["accelerometer / gyroscope figures"] == ("—", '{"verdict":"good"}')
+    assert record_calibration_file(mag).offset_ut == (12.0, -7.0, 4.0)
+    with pytest.raises(calfile.CalFileError, match="#7 is the accelerometer's calibration"):
+        record_calibration_file(accel)
 
 
 async def test_browse_compare_export_and_write_back(qtbot: QtBot, tmp_path: Path) -> None:
