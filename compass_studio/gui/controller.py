@@ -609,12 +609,18 @@ class StudioController(QObject):
         serial = status.serial if status else None
         firmware = status.firmware_text if status else None
         location = (self.site[0], self.site[1], 0.1) if self.site else None
+        source = f"the studio's live calibration, {self._unit_words()}"
 
         def store() -> int:
             with records.RecordStore(None) as store_:
                 return store_.add(
                     records.record_from_report(
-                        report, serial=serial, firmware=firmware, written=written, location=location
+                        report,
+                        serial=serial,
+                        firmware=firmware,
+                        written=written,
+                        location=location,
+                        source=source,
                     )
                 )
 
@@ -675,14 +681,18 @@ class StudioController(QObject):
                 self.site,
             )
         st = self.unit_status
-        unit = self.session.unit if self.session is not None else None
-        name = f"{unit.name} ({unit.address}) on the " if unit is not None else ""
         return (
-            f"{what}, {name}{self.link_description}",
+            f"{what}, {self._unit_words()}",
             st.serial if st else None,
             st.firmware_text if st else None,
             self.site,
         )
+
+    def _unit_words(self) -> str:
+        """The connected unit and its link in words (a record's source)."""
+        unit = self.session.unit if self.session is not None else None
+        name = f"{unit.name} ({unit.address}) on the " if unit is not None else ""
+        return f"{name}{self.link_description}"
 
     def set_inertial_writer(self, writer: InertialWriter | None) -> None:
         """Connect (or drop) what writes an IMU result to the unit; the panel follows."""

@@ -154,6 +154,9 @@ async def test_scan_connect_stream_calibrate_write(
         await wait_until(lambda: len(records()) > 0, 5, "calibration record", poll_s=0.2)
         stored = records()
         assert len(stored) == 1 and getattr(stored[0], "written", False)
+        # where it came from: the unit and its link, as the IMU tab's records say
+        assert getattr(stored[0], "source", "").startswith("the studio's live calibration, ")
+        assert "Oloni-0A11" in getattr(stored[0], "source", "")
 
         # new settings while streaming: the unit restarts at the new rate, accel angles on
         assert c.session is not None
