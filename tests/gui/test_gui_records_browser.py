@@ -63,9 +63,9 @@ def test_parse_serial_and_comparison() -> None:
     assert all(not d for _, _, _, d in comparison_rows(a, None))
 
 
-def test_an_accelerometer_record_is_labelled_and_not_written_as_a_magnetic_one() -> None:
+def test_an_accelerometer_record_is_labelled_and_refused_in_words() -> None:
     """A record of the IMU tab (or `calibrate --sensor accel`) says its sensor in the list, and
-    Write refuses it in words instead of writing its identity soft iron to the magnetometer."""
+    export and Write refuse it saying what it is (not as a magnetometer record without a fit)."""
     mag = _record(12.0)
     accel = dataclasses.replace(
         mag, id=7, model=7, field_ut=None, sensor="accel", inertial='{"verdict":"good"}'
