@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -734,6 +735,14 @@ def bench_predictor() -> list[Row]:
     return rows
 
 
+def _process_per_core() -> ProcessPoolExecutor:
+    """A pool of one process per core for the accuracy benchmarks' independent runs, started by
+    spawn (the live calibrator's worker threads must not be forked)."""
+    from multiprocessing import get_context
+
+    return ProcessPoolExecutor(max(os.cpu_count() or 1, 1), mp_context=get_context("spawn"))
+
+
 #: seed offsets of the held-out validation tables (the README's table is offset 0): 230 tables,
 #: so the pooled coverage is known to +-0.2 % (one 52-fit table's binomial SE is 3 %)
 _HELD_OUT_OFFSETS = range(1000, 230001, 1000)
@@ -743,13 +752,8 @@ def bench_predictor_held_out() -> list[Row]:
     """`bench_predictor`'s 73 runs again on held-out seeds (230 tables: other boards, motions
     and noise, none used to design the predictor), pooled by kind of run; the tables are
     computed in one process per core (about 5 s of CPU each)."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
     pooled: dict[str, list[tuple[str, float, float]]] = {}
-    workers = max(os.cpu_count() or 1, 1)
-    # spawn: the live calibrator's worker threads must not be forked
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with _process_per_core() as pool:
         for table in pool.map(_predictor_table, _HELD_OUT_OFFSETS):
             for key, runs in table.items():
                 pooled.setdefault(key, []).extend(runs)
@@ -799,11 +803,7 @@ def bench_predictor_draws(draws: int = 5000) -> list[Row]:
     0.1 uT count), all-sample 10-parameter fits. Coverage (true <= predicted 95 % worst case),
     tightness, and the fit's noise bias: the largest |mean heading error| over the poses, against
     the largest spread (std) over the draws. One process per core, a case each."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    workers = max(os.cpu_count() or 1, 1)
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with _process_per_core() as pool:
         return list(pool.map(_predictor_draw_case, _DRAW_CASES, [draws] * len(_DRAW_CASES)))
 
 
